@@ -1,0 +1,112 @@
+"""How fast can a tlog be turned into the messages the pipeline needs?
+
+Writes a 100k-message tlog like a sortie's (ATTITUDE 50 Hz, GLOBAL_POSITION_INT 10 Hz,
+HEARTBEAT and SYS_STATUS 1 Hz) and times:
+
+  a)  pymavlink's ``mavlink_connection(path).recv_match()`` loop (decodes everything)
+  a2) the same with ``recv_match(type=[...])`` (pymavlink's own mmap index)
+  b)  ``iter_tlog`` framing, decoding only ATTITUDE and GLOBAL_POSITION_INT with ``mav.decode``
+  b2) as b, with our CRC check on those two ids as well
+  c)  ``iter_tlog`` framing alone
+
+and prints messages per second (of the whole file) and the ratio b/a.
+Run: ``python bench/bench_decode.py [n_messages]``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+os.environ["MAVLINK20"] = "1"  # before mavutil is imported
+
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavcommon  # noqa: E402
+
+from vorcal_link.logs import TlogWriter, crc_extra_map, iter_tlog  # noqa: E402
+
+WANTED = ("ATTITUDE", "GLOBAL_POSITION_INT")
+
+
+def write_sortie(path: Path, n: int) -> None:
+    """n messages at the rates of a sortie, timestamps at 50 Hz steps."""
+    mav = mavcommon.MAVLink(None, srcSystem=1, srcComponent=1)
+    t0 = 1_700_000_000.0
+    written = 0
+    k = 0
+    with TlogWriter(path) as w:
+        while written < n:
+            t = t0 + k * 0.02
+            batch = [mavcommon.MAVLink_attitude_message(k * 20, 0.01, -0.02, 1.5, 0.0, 0.0, 0.1)]
+            if k % 5 == 0:
+                batch.append(mavcommon.MAVLink_global_position_int_message(
+                    k * 20, 515_000_000 + k, -1_000_000 - k, 1_200_000, 1_100_000,
+                    5500, -20, 3, 9000))
+            if k % 50 == 0:
+                batch.append(mavcommon.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3))
+                batch.append(mavcommon.MAVLink_sys_status_message(
+                    0, 0, 0, 500, 12000, 100, 90, 0, 0, 0, 0, 0, 0))
+            for m in batch[: n - written]:
+                w.write(m.pack(mav), t)
+                written += 1
+            k += 1
+
+
+def run_mavutil(path: Path, types: list[str] | None = None) -> int:
+    conn = mavutil.mavlink_connection(str(path), dialect="common")
+    n = 0
+    while conn.recv_match(type=types) is not None:
+        n += 1
+    conn.close()
+    return n
+
+
+def run_iter_tlog(path: Path, crc: bool = False, decode: bool = True) -> int:
+    mav = mavcommon.MAVLink(None)
+    ids = {mavcommon.MAVLINK_MSG_ID_ATTITUDE, mavcommon.MAVLINK_MSG_ID_GLOBAL_POSITION_INT}
+    crc_extra = crc_extra_map(mavcommon, ids) if crc else None
+    n = 0
+    for rec in iter_tlog(path, msgids=ids, crc_extra=crc_extra):
+        if decode:
+            mav.decode(bytearray(rec.raw))
+        n += 1
+    return n
+
+
+def best_of(fn: Callable[[], int], repeat: int = 3) -> tuple[float, int]:
+    best = float("inf")
+    n = 0
+    for _ in range(repeat):
+        t = time.perf_counter()
+        n = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, n
+
+
+def main() -> None:
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 100_000
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "sortie.tlog"
+        write_sortie(path, n)
+        cases: list[tuple[str, Callable[[], int]]] = [
+            ("a  mavutil recv_match loop", lambda: run_mavutil(path)),
+            ("a2 mavutil recv_match(type=...)", lambda: run_mavutil(path, list(WANTED))),
+            ("b  iter_tlog + decode wanted", lambda: run_iter_tlog(path)),
+            ("b2 iter_tlog + CRC + decode wanted", lambda: run_iter_tlog(path, crc=True)),
+            ("c  iter_tlog framing only", lambda: run_iter_tlog(path, decode=False)),
+        ]
+        rates: dict[str, float] = {}
+        print(f"{n} messages, {path.stat().st_size / 1e6:.1f} MB")
+        for name, fn in cases:
+            secs, got = best_of(fn)
+            rates[name[:2].strip()] = n / secs
+            print(f"{name:38s} {n / secs:>10,.0f} msg/s  ({got} yielded, {secs:.3f} s)")
+        print(f"ratio b/a = {rates['b'] / rates['a']:.1f}, b/a2 = {rates['b'] / rates['a2']:.1f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,257 @@
+"""Covariance analysis, as the paper's MULTEC did it.
+
+(a) the optimal filter's own covariance over a sortie;
+(b) fixed gains: gains stored from one filter applied to a different truth;
+(c) reduced filters: claimed sigma against true error sigma by the augmented-state method;
+(d) calibration sigma by bearing, before and after each update;
+(e) an error budget by source.
+
+Everything is covariance algebra on the matrices of :mod:`vorcal_link.filters`, no sampling.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kalman, model
+from .config import Scenario
+from .filters import (
+    DESIGNS,
+    FilterDesign,
+    ModelSeries,
+    filter_series,
+    full_series,
+    gain_mask,
+    state_selection,
+    system_matrices,
+)
+from .trajectory import Trajectory
+
+
+def measurement_schedule(s: Scenario, traj: Trajectory) -> np.ndarray:
+    """Steps at which the laser and resolvers give a measurement (bool, len(traj)).
+
+    One every ``measurement_interval_s`` from the start of the orbit, except inside the
+    configured outage arc (a cloud) on the configured circuit.
+    """
+    from_orbit = traj.t - s.orbit.transit_s
+    k = np.round(from_orbit / s.sensors.measurement_interval_s)
+    on = (from_orbit >= -1e-9) & (np.abs(from_orbit - k * s.sensors.measurement_interval_s) < 1e-6)
+    f = s.faults
+    if f.outage_to_deg != f.outage_from_deg:
+        bearing, _ = traj.bearing_from(model.Station.from_scenario(s))
+        circuit = np.floor(bearing_progress(s, traj) / 360.0)
+        b = np.degrees(bearing)
+        lo, hi = f.outage_from_deg % 360, f.outage_to_deg % 360
+        inside = (b >= lo) & (b < hi) if lo < hi else (b >= lo) | (b < hi)
+        on &= ~(inside & (circuit == f.outage_circuit))
+    return on
+
+
+def bearing_progress(s: Scenario, traj: Trajectory) -> np.ndarray:
+    """Degrees of bearing swept since the orbit started (0 before it), for circuit counting."""
+    bearing, _ = traj.bearing_from(model.Station.from_scenario(s))
+    unwrapped = np.degrees(np.unwrap(bearing))
+    i0 = int(np.searchsorted(traj.t, s.orbit.transit_s - 1e-9))
+    sweep = np.abs(unwrapped - unwrapped[i0])
+    sweep[:i0] = 0.0
+    return sweep
+
+
+def cal_sigma_deg(P_pos: np.ndarray, bearing: np.ndarray, ground_range: np.ndarray) -> np.ndarray:
+    """Calibration sigma: cross-range position sigma over horizontal range, in degrees.
+
+    sigma = sqrt(e^T P_rr e) / rho with e = (-sin psi, cos psi), psi the bearing from the
+    station; a cross-range error e makes the reference bearing wrong by |e| / rho.
+    """
+    e = np.stack([-np.sin(bearing), np.cos(bearing)], axis=-1)
+    var = np.einsum("...i,...ij,...j->...", e, P_pos, e)
+    return np.degrees(np.sqrt(np.maximum(var, 0.0)) / ground_range)
+
+
+@dataclass
+class CovarianceRun:
+    """Covariance history of one filter: prior and posterior at every step."""
+
+    t: np.ndarray
+    prior: np.ndarray  # (K+1, n, n)
+    post: np.ndarray  # (K+1, n, n)
+    measured: np.ndarray  # (K+1,) bool
+    gains: dict[int, np.ndarray] = field(default_factory=dict)  # step -> K (n x 3)
+
+
+def filter_covariance(series: ModelSeries, measured: np.ndarray, mask: np.ndarray | None = None) -> CovarianceRun:
+    """(a) The filter's own covariance (what it claims), storing its gains at each update."""
+    n, steps = series.n, len(series.t)
+    prior = np.empty((steps, n, n))
+    post = np.empty((steps, n, n))
+    gains = {}
+    P = series.P0.copy()
+    for k in range(steps):
+        prior[k] = P
+        if measured[k]:
+            K, _ = kalman.gain(P, series.D[k], series.R[k])
+            if mask is not None:
+                K = K * mask[:, None]
+            P = kalman.joseph(P, K, series.D[k], series.R[k])
+            gains[k] = K
+        post[k] = P
+        if k < steps - 1:
+            _, P = kalman.predict(None, P, series.Phi[k], series.Qd[k])
+    return CovarianceRun(series.t, prior, post, measured, gains)
+
+
+def true_covariance(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, gains: dict[int, np.ndarray],
+                    measured: np.ndarray, P0_truth: np.ndarray | None = None,
+                    Qd_truth: np.ndarray | None = None, R_truth: np.ndarray | None = None) -> CovarianceRun:
+    """(b, c) True covariance of the filter's error e = S x - x_hat when a filter with model
+    ``filt`` and fixed ``gains`` runs on the ``truth`` model (augmented state [x; e]).
+
+    x' = Phi_t x + w,            e' = (S Phi_t - Phi_f S) x + Phi_f e + S w
+    at an update:  e+ = e - K (D_t - D_f S) x - K D_f e - K v
+    The returned history is the covariance of e. ``P0_truth``, ``Qd_truth`` and ``R_truth``
+    replace the truth's sources, so the error budget can switch one on at a time.
+    """
+    nt, nf, steps = truth.n, filt.n, len(truth.t)
+    nz = nt + nf
+    P0t = truth.P0 if P0_truth is None else P0_truth
+    Z = np.zeros((nz, nz))
+    Z[:nt, :nt] = P0t
+    Z[:nt, nt:] = P0t @ S.T
+    Z[nt:, :nt] = S @ P0t
+    Z[nt:, nt:] = S @ P0t @ S.T
+    prior = np.empty((steps, nf, nf))
+    post = np.empty((steps, nf, nf))
+    F = np.zeros((nz, nz))
+    G = np.vstack([np.eye(nt), S])
+    U = np.eye(nz)
+    for k in range(steps):
+        prior[k] = Z[nt:, nt:]
+        if measured[k]:
+            K = gains[k]
+            Dt, Df = truth.D[k], filt.D[k]
+            U[nt:, :nt] = -K @ (Dt - Df @ S)
+            U[nt:, nt:] = np.eye(nf) - K @ Df
+            Rt = truth.R[k] if R_truth is None else R_truth
+            Z = U @ Z @ U.T
+            Z[nt:, nt:] += K @ Rt @ K.T
+        post[k] = Z[nt:, nt:]
+        if k < steps - 1:
+            F[:nt, :nt] = truth.Phi[k]
+            F[nt:, :nt] = S @ truth.Phi[k] - filt.Phi[k] @ S
+            F[nt:, nt:] = filt.Phi[k]
+            Qt = truth.Qd[k] if Qd_truth is None else Qd_truth[k]
+            Z = F @ Z @ F.T + G @ Qt @ G.T
+    return CovarianceRun(truth.t, prior, post, measured, gains)
+
+
+@dataclass
+class FilterResult:
+    """Everything the covariance command reports for one filter."""
+
+    design: FilterDesign
+    t: np.ndarray
+    bearing_deg: np.ndarray
+    measured: np.ndarray
+    claimed: CovarianceRun
+    true: CovarianceRun
+    cal_sigma_prior_deg: np.ndarray
+    cal_sigma_post_deg: np.ndarray
+    cal_sigma_true_prior_deg: np.ndarray
+    cal_sigma_true_post_deg: np.ndarray
+
+    def position_sigma(self, which: str = "true") -> tuple[np.ndarray, np.ndarray]:
+        run = self.true if which == "true" else self.claimed
+        return np.sqrt(run.post[:, 0, 0]), np.sqrt(run.post[:, 1, 1])
+
+
+@dataclass
+class Geometry:
+    """Bearing (rad) and horizontal range (m) of the aircraft from the station, per step."""
+
+    bearing: np.ndarray
+    ground_range: np.ndarray
+
+
+def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = None,
+            gains_from: dict[str, CovarianceRun] | None = None) -> dict[str, FilterResult]:
+    """Run (a)-(d) for each design on ``traj``.
+
+    The truth is the full 20-state model with ``truth.model`` dynamics; each filter uses its own
+    model (``filter.model``, its state selection, the treatment of dropped states). With
+    ``gains_from`` the filters do not compute gains: they reuse stored ones (fixed-gain
+    analysis, the paper's "modelling error" sensitivity).
+    """
+    designs = designs or list(DESIGNS.values())
+    truth = full_series(s, traj, s.truth.model)
+    measured = measurement_schedule(s, traj)
+    bearing, rng = traj.bearing_from(model.Station.from_scenario(s))
+    out = {}
+    for d in designs:
+        filt = filter_series(s, traj, d)
+        if gains_from is not None:
+            claimed = gains_from[d.name]
+        else:
+            claimed = filter_covariance(filt, measured, gain_mask(s, d))
+        true = true_covariance(truth, filt, state_selection(s, d), claimed.gains, measured)
+        out[d.name] = FilterResult(
+            design=d, t=traj.t, bearing_deg=np.degrees(bearing), measured=measured,
+            claimed=claimed, true=true,
+            cal_sigma_prior_deg=cal_sigma_deg(claimed.prior[:, :2, :2], bearing, rng),
+            cal_sigma_post_deg=cal_sigma_deg(claimed.post[:, :2, :2], bearing, rng),
+            cal_sigma_true_prior_deg=cal_sigma_deg(true.prior[:, :2, :2], bearing, rng),
+            cal_sigma_true_post_deg=cal_sigma_deg(true.post[:, :2, :2], bearing, rng),
+        )
+    return out
+
+
+def error_budget(s: Scenario, traj: Trajectory, design: FilterDesign | None = None) -> dict[str, np.ndarray]:
+    """(e) Calibration variance by source for one filter (default the 20-state filter).
+
+    With the gains fixed, the true error covariance is linear in the sources, so switching one
+    source on at a time splits it exactly: initial INS uncertainty, each Markov process (its
+    initial value and its driving noise together), and each measurement noise. Returns
+    source -> calibration sigma (deg) per step; the variances add up to the total.
+    """
+    design = design or DESIGNS["20"]
+    truth = full_series(s, traj, s.truth.model)
+    filt = filter_series(s, traj, design)
+    measured = measurement_schedule(s, traj)
+    claimed = filter_covariance(filt, measured, gain_mask(s, design))
+    S = state_selection(s, design)
+    bearing, rng = traj.bearing_from(model.Station.from_scenario(s))
+    zero_R, zero_P = np.zeros((3, 3)), np.zeros((model.N, model.N))
+    zero_Q = np.zeros_like(truth.Qd)
+    A = system_matrices(s, traj, s.truth.model)
+    dt = float(traj.t[1] - traj.t[0])
+    qc = np.diag(model.process_noise_intensity(s))
+    p0 = np.diag(truth.P0)
+    sources: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    sources["initial INS errors"] = (np.diag(np.where(np.arange(model.N) < 7, p0, 0.0)), zero_Q, zero_R)
+    for i in range(7, model.N):
+        on = np.zeros(model.N)
+        on[i] = 1.0
+        _, Qd_i = model.discretize(A, np.diag(qc * on), dt)
+        sources[model.STATES[i]] = (np.diag(p0 * on), Qd_i, zero_R)
+    for j, name in enumerate(model.MEASUREMENTS):
+        Rj = np.zeros((3, 3))
+        Rj[j, j] = truth.R[0][j, j]
+        sources[f"{name} noise"] = (zero_P, zero_Q, Rj)
+    out = {}
+    for name, (P0, Qd, Rs) in sources.items():
+        run = true_covariance(truth, filt, S, claimed.gains, measured, P0_truth=P0, Qd_truth=Qd, R_truth=Rs)
+        out[name] = cal_sigma_deg(run.post[:, :2, :2], bearing, rng)
+    return out
+
+
+def at_circuits(s: Scenario, traj: Trajectory, circuits: list[float]) -> list[int]:
+    """Index of the last measurement step at or before each number of circuits."""
+    progress = bearing_progress(s, traj) / 360.0
+    measured = measurement_schedule(s, traj)
+    out = []
+    for c in circuits:
+        idx = np.nonzero(measured & (progress <= c + 1e-9))[0]
+        out.append(int(idx[-1]) if len(idx) else 0)
+    return out

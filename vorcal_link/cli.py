@@ -1,0 +1,74 @@
+"""``vorcal``: the command line. Each subcommand lives in :mod:`vorcal_link.commands`.
+
+Bad usage and bad input exit with code 2 and one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from .errors import VorcalError
+
+# name -> module under vorcal_link.commands; imported only when that command runs
+COMMANDS = {
+    "demo": "demo",
+    "covariance": "covariance",
+    "montecarlo": "montecarlo",
+    "paper": "paper",
+    "sim": "sim",
+    "live": "live",
+    "tui": "tui",
+    "process": "process",
+}
+
+
+def _available() -> dict[str, object]:
+    mods = {}
+    for name, mod in COMMANDS.items():
+        try:
+            mods[name] = importlib.import_module(f"vorcal_link.commands.{mod}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"vorcal_link.commands.{mod}":
+                raise
+    return mods
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vorcal",
+        description="Check and calibrate a VOR from a circling aircraft: INS, laser range, "
+        "resolvers and barometer fused in a 20-state error-state Kalman filter.",
+    )
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"vorcal {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, mod in _available().items():
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
+        mod.add_arguments(p)
+        p.set_defaults(run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.run(args) or 0)
+    except VorcalError as exc:
+        print(f"vorcal {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"vorcal {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,31 @@
+"""Options and helpers shared by several subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .. import config
+from ..config import Scenario
+
+
+def add_scenario_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the paper's nominal sortie)")
+    p.add_argument("--set", dest="overrides", action="append", metavar="KEY=VALUE", default=[],
+                   help="override a scenario field, e.g. --set sensors.range_sigma_m=10 (repeatable)")
+
+
+def scenario_from(args: argparse.Namespace) -> Scenario:
+    return config.load(args.scenario, config.parse_set_options(args.overrides))
+
+
+def out_dir(path: str | None, default: str) -> Path:
+    p = Path(path or default)
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def status(msg: str) -> None:
+    """Progress and notes go to stderr so --json output on stdout stays clean."""
+    print(msg, file=sys.stderr, flush=True)

@@ -1,0 +1,119 @@
+"""``vorcal covariance``: the paper's covariance analysis (MULTEC) for each filter."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from .. import analysis, report
+from ..filters import parse_filters
+from . import common
+
+HELP = "covariance analysis of the 20-, 12- and 10-state filters over a sortie"
+CIRCUITS = (1.0, 1.5, 2.0)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    common.add_scenario_options(p)
+    p.add_argument("--filter", default="20,12,10", help="filters to analyse (default 20,12,10)")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: covariance-out)")
+    p.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim import trajectory  # the nominal orbit; the core takes any trajectory
+
+    s = common.scenario_from(args)
+    designs = parse_filters(args.filter)
+    traj = trajectory.generate(s, dt=s.filter.step_s)
+    results = analysis.analyse(s, traj, designs)
+    out = common.out_dir(args.out, "covariance-out")
+    write_outputs(results, out)
+    rows = summary_rows(s, traj, results)
+    doc = {"scenario": s.to_dict(), "circuits": list(CIRCUITS), "summary": rows,
+           "filters": {name: result_arrays(r) for name, r in results.items()}}
+    if args.json:
+        print(report.dumps(doc))
+    else:
+        print(format_summary(rows))
+        print(f"\nwrote CSV and PNG files to {out}/", file=sys.stderr)
+    return 0
+
+
+def result_arrays(r: analysis.FilterResult) -> dict[str, np.ndarray]:
+    sn, se = r.position_sigma("claimed")
+    tn, te = r.position_sigma("true")
+    return {
+        "states": list(r.design.keep),
+        "t_s": r.t,
+        "bearing_deg": r.bearing_deg,
+        "measured": r.measured,
+        "cal_sigma_prior_deg": r.cal_sigma_prior_deg,
+        "cal_sigma_post_deg": r.cal_sigma_post_deg,
+        "cal_sigma_true_prior_deg": r.cal_sigma_true_prior_deg,
+        "cal_sigma_true_post_deg": r.cal_sigma_true_post_deg,
+        "sigma_north_m": sn, "sigma_east_m": se,
+        "sigma_north_true_m": tn, "sigma_east_true_m": te,
+    }
+
+
+def summary_rows(s, traj, results) -> list[dict]:
+    """sigma_cal at the last update at or before 1, 1.5 and 2 circuits, claimed and true."""
+    idx = analysis.at_circuits(s, traj, list(CIRCUITS))
+    rows = []
+    for name, r in results.items():
+        for c, k in zip(CIRCUITS, idx, strict=True):
+            rows.append({
+                "filter": name, "circuits": c, "t_s": float(r.t[k]), "bearing_deg": float(r.bearing_deg[k]),
+                "claimed_prior_deg": float(r.cal_sigma_prior_deg[k]),
+                "claimed_post_deg": float(r.cal_sigma_post_deg[k]),
+                "true_prior_deg": float(r.cal_sigma_true_prior_deg[k]),
+                "true_post_deg": float(r.cal_sigma_true_post_deg[k]),
+            })
+    return rows
+
+
+def format_summary(rows: list[dict], markdown: bool = False) -> str:
+    """sigma_cal (deg) after each update: one row per filter, claimed / true per circuit count."""
+    filters = list(dict.fromkeys(r["filter"] for r in rows))
+    header = ["filter"] + [f"{c:g} circ. claimed / true" for c in CIRCUITS]
+    table = []
+    for f in filters:
+        cells = [f"{r['claimed_post_deg']:.3f} / {r['true_post_deg']:.3f}" for r in rows if r["filter"] == f]
+        table.append([f"{f}-state"] + cells)
+    return (report.markdown_table if markdown else report.text_table)(header, table)
+
+
+def write_outputs(results: dict[str, analysis.FilterResult], out) -> None:
+    for name, r in results.items():
+        columns = {k: v for k, v in result_arrays(r).items() if k != "states"}
+        report.write_csv(out / f"covariance_{name}.csv", columns)
+    plot_covariance(results, out / "covariance.png")
+
+
+def plot_covariance(results: dict[str, analysis.FilterResult], path) -> None:
+    """sigma of position N/E (true) and calibration sigma, against time and against bearing."""
+    plt = report.pyplot()
+    fig, ax = plt.subplots(3, 1, figsize=(9, 10))
+    for name, r in results.items():
+        tn, te = r.position_sigma("true")
+        ax[0].semilogy(r.t, tn, label=f"{name}: north")
+        ax[0].semilogy(r.t, te, "--", label=f"{name}: east")
+        ax[1].plot(r.t, r.cal_sigma_true_post_deg, label=f"{name}: true")
+        ax[1].plot(r.t, r.cal_sigma_post_deg, ":", label=f"{name}: claimed")
+        m = r.measured
+        ax[2].plot(r.bearing_deg[m], r.cal_sigma_true_prior_deg[m], "x", label=f"{name}: before update")
+        ax[2].plot(r.bearing_deg[m], r.cal_sigma_true_post_deg[m], "o", mfc="none", label=f"{name}: after update")
+    ax[0].set(xlabel="time (s)", ylabel="position sigma (m)", title="Position error sigma (true)")
+    ax[1].set(xlabel="time (s)", ylabel="calibration sigma (deg)", ylim=(0, None))
+    # the first prior (3 km position sigma) is off the scale; show the orbit's range
+    top = 1.3 * max(np.percentile(r.cal_sigma_true_prior_deg[r.measured], 95) for r in results.values())
+    ax[2].set(xlabel="bearing from station (deg)", ylabel="calibration sigma (deg)", xlim=(0, 360), ylim=(0, top))
+    for a in ax:
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=7, ncol=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,361 @@
+"""Typed scenario configuration, loaded from TOML.
+
+The defaults are the paper's Tables 1-4 (Smestad, §5.4). Everything a study changes is a field
+here, so a sensitivity run needs no file: ``--set sensors.range_sigma_m=10``.
+
+Validation is strict: an unknown key, a wrong type, a negative sigma or a zero radius raises
+:class:`ConfigError` naming the key, which the CLI turns into a one-line message and exit 2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from .errors import VorcalError
+
+
+class ConfigError(VorcalError, ValueError):
+    """A scenario key or value is wrong; the message names the key."""
+
+
+HOUR = 3600.0
+
+
+@dataclass
+class InsConfig:
+    """Inertial instruments (Table 1) and initial INS uncertainty (Table 3)."""
+
+    gyro_bias_sigma: float = 1.1e-7  # rad/s (1.5 meru)
+    gyro_bias_tau_s: float = 5 * HOUR
+    gyro_scale_sigma: float = 0.002
+    gyro_scale_tau_s: float = 5 * HOUR
+    accel_bias_sigma: float = 0.001  # m/s^2
+    accel_bias_tau_s: float = 3 * HOUR
+    accel_scale_sigma: float = 0.001
+    accel_scale_tau_s: float = 3 * HOUR
+    position_sigma_m: float = 3000.0
+    velocity_sigma_mps: float = 0.9
+    tilt_sigma_rad: float = 0.15e-3
+    heading_sigma_rad: float = 3.6e-3
+    grade: float = 1.0
+    """Multiplier on the instrument sigmas (an INS three times worse: grade = 3)."""
+    alignment_scales_with_grade: bool = True
+    """Tilt and heading after alignment follow the instruments: tilt ~ accel bias / g and heading
+    ~ east gyro drift / (Earth rate cos L), so both scale with the grade as well."""
+
+
+@dataclass
+class BaroConfig:
+    """Barometric altitude errors (Table 1): fast sensor noise and slow datum error."""
+
+    h1_sigma_m: float = 5.0
+    h1_tau_s: float = 5.0
+    h2_sigma_m: float = 25.0
+    h2_tau_s: float = 3 * HOUR
+
+
+@dataclass
+class SensorConfig:
+    """Laser range-finder and resolvers (Tables 1 and 2)."""
+
+    range_sigma_m: float = 5.0
+    range_noise: str = "triangular"
+    """Shape of the range discretisation noise in the simulator: triangular or gaussian."""
+    range_bias_sigma_m: float = 1.0
+    range_bias_tau_s: float = 180.0
+    azimuth_sigma_rad: float = 3.5e-3
+    elevation_sigma_rad: float = 3.5e-3
+    azimuth_bias_rad: float = 0.0
+    """Unmodelled resolver azimuth bias in the simulator (paper §6.2 c)."""
+    measurement_interval_s: float = 30.0
+
+
+@dataclass
+class OrbitConfig:
+    """The sortie flown about the station (Table 4)."""
+
+    radius_m: float = 10_000.0
+    altitude_m: float = 1000.0
+    """Height above the station."""
+    speed_mps: float = 113.2
+    direction: str = "cw"
+    start_bearing_deg: float = 0.0
+    """Bearing from the station of the first point of the circle; 0 = due north."""
+    circuits: float = 2.0
+    transit_s: float = 0.0
+    """Straight leg flown towards the circle before the turn begins."""
+    pattern: str = "circle"
+    """circle, or an ellipse (semi-axes radius and radius x ellipse_ratio)."""
+    ellipse_ratio: float = 0.7
+
+
+@dataclass
+class EarthConfig:
+    rate: float = 7.292115e-5
+    """Earth rotation rate, rad/s; set 0 to see what gyrocompassing contributes."""
+    gravity: float = 9.81
+    radius_m: float = 6_371_000.0
+    """Radius of the spherical Earth used by the error model (not by the geodesy)."""
+
+
+@dataclass
+class StationConfig:
+    """The VOR under test and its error profile as the simulator flies it."""
+
+    lat_deg: float = 60.0
+    lon_deg: float = 11.0
+    alt_m: float = 200.0
+    ident: str = "KJE"
+    frequency_khz: int = 112_300
+    declination_deg: float = 3.0
+    """Magnetic declination, east positive: magnetic radial = true bearing - declination."""
+    alignment_deg: float = 0.5
+    harmonics_deg: list[float] = field(default_factory=lambda: [0.4, 0.3, 0.2])
+    """Amplitudes of the 2-, 4- and 8-cycle error terms (duantal, quadrantal, octantal)."""
+    harmonic_phases_deg: list[float] = field(default_factory=lambda: [30.0, 10.0, 0.0])
+    scalloping_deg: float = 0.0
+    scalloping_cycles: int = 40
+    receiver_sigma_deg: float = 0.05
+    receiver_rate_hz: float = 5.0
+
+
+@dataclass
+class FilterConfig:
+    step_s: float = 1.0
+    """Propagation sub-step."""
+    model: str = "paper"
+    """Filter ('computer') model: paper = A11 as published; full = with Coriolis terms."""
+    constant_transition: bool = False
+    """Use one transition matrix for the whole sortie, built with zero velocity (§6 f)."""
+    reduced_treatment: str = "noise"
+    """How reduced filters handle dropped states: noise (added process and measurement
+    noise) or consider (Schmidt: carried in the covariance, never updated)."""
+    gate_probability: float = 0.9999
+    """Innovation gate: chi-square probability per measurement component."""
+    added_noise_horizon_s: float = 600.0
+    """Dropped Markov states become white noise of intensity 2 sigma^2 min(T, horizon)."""
+
+
+@dataclass
+class TruthConfig:
+    model: str = "full"
+    """Truth error model for analysis and Monte Carlo: paper or full (with Coriolis)."""
+    ins: str = "linear"
+    """Monte-Carlo truth: linear error model, or a nonlinear INS mechanization."""
+
+
+@dataclass
+class FaultConfig:
+    outage_from_deg: float = 0.0
+    outage_to_deg: float = 0.0
+    """No laser or angle measurements while the bearing is inside this arc (a cloud)."""
+    outage_circuit: int = 1
+    """Which circuit (0-based) the outage happens on."""
+    outlier_fraction: float = 0.0
+    outlier_short_m: float = 300.0
+    """Laser returns from an object near the station: short by this much."""
+
+
+@dataclass
+class SimConfig:
+    seed: int = 1
+    runs: int = 200
+
+
+@dataclass
+class CalibrationConfig:
+    bin_deg: float = 10.0
+    alignment_tol_deg: float = 2.0
+    bends_tol_deg: float = 3.5
+    roughness_tol_deg: float = 3.0
+
+
+@dataclass
+class Scenario:
+    ins: InsConfig = field(default_factory=InsConfig)
+    baro: BaroConfig = field(default_factory=BaroConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    orbit: OrbitConfig = field(default_factory=OrbitConfig)
+    earth: EarthConfig = field(default_factory=EarthConfig)
+    station: StationConfig = field(default_factory=StationConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    truth: TruthConfig = field(default_factory=TruthConfig)
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def replace(self, **overrides: Any) -> Scenario:
+        """A copy with dotted-key overrides, e.g. ``replace(**{"orbit.radius_m": 5000})``."""
+        return apply_overrides(self, overrides)
+
+
+CHOICES = {
+    "sensors.range_noise": ("triangular", "gaussian"),
+    "orbit.direction": ("cw", "ccw"),
+    "orbit.pattern": ("circle", "ellipse"),
+    "filter.model": ("paper", "full"),
+    "filter.reduced_treatment": ("noise", "consider"),
+    "truth.model": ("paper", "full"),
+    "truth.ins": ("linear", "nonlinear"),
+}
+NON_NEGATIVE_SUFFIXES = ("_sigma", "_sigma_m", "_sigma_mps", "_sigma_rad", "_sigma_deg", "_tol_deg")
+POSITIVE = {
+    "orbit.radius_m", "orbit.speed_mps", "orbit.circuits", "filter.step_s",
+    "sensors.measurement_interval_s", "earth.gravity", "earth.radius_m", "calibration.bin_deg",
+    "station.receiver_rate_hz", "ins.grade", "sim.runs", "orbit.ellipse_ratio",
+}
+
+
+def _coerce(key: str, value: Any, typ: Any) -> Any:
+    origin = typing.get_origin(typ)
+    if origin is list:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{key}: expected a list, got {value!r}")
+        return [_coerce(key, v, typing.get_args(typ)[0]) for v in value]
+    if typ is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0"):
+            return value.lower() in ("true", "1")
+        raise ConfigError(f"{key}: expected true or false, got {value!r}")
+    if typ is int:
+        if isinstance(value, bool) or not isinstance(value, int | str | float):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        try:
+            out = int(value)
+        except ValueError:
+            raise ConfigError(f"{key}: expected an integer, got {value!r}") from None
+        if isinstance(value, float) and out != value:
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return out
+    if typ is float:
+        if isinstance(value, bool):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        try:
+            out = float(value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{key}: expected a number, got {value!r}") from None
+        if not math.isfinite(out):
+            raise ConfigError(f"{key}: must be finite, got {value!r}")
+        return out
+    if typ is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{key}: unsupported type")  # pragma: no cover - schema bug
+
+
+def _section_types(section: Any) -> dict[str, Any]:
+    return typing.get_type_hints(type(section))
+
+
+def apply_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
+    """Return a validated copy of ``scenario`` with ``{"section.key": value}`` applied."""
+    out = _deepcopy(scenario)
+    for dotted, value in overrides.items():
+        section_name, _, key = dotted.partition(".")
+        if not key or not hasattr(out, section_name):
+            raise ConfigError(f"unknown scenario key '{dotted}'")
+        section = getattr(out, section_name)
+        types = _section_types(section)
+        if key not in types:
+            raise ConfigError(f"unknown scenario key '{dotted}'")
+        setattr(section, key, _coerce(dotted, value, types[key]))
+    validate(out)
+    return out
+
+
+def _deepcopy(scenario: Scenario) -> Scenario:
+    import copy
+
+    return copy.deepcopy(scenario)
+
+
+def validate(s: Scenario) -> None:
+    """Raise :class:`ConfigError` for the first value that makes no physical sense."""
+    for section_field in dataclasses.fields(s):
+        section = getattr(s, section_field.name)
+        for f in dataclasses.fields(section):
+            key = f"{section_field.name}.{f.name}"
+            value = getattr(section, f.name)
+            if key in CHOICES and value not in CHOICES[key]:
+                raise ConfigError(f"{key}: must be one of {', '.join(CHOICES[key])}, got {value!r}")
+            if isinstance(value, int | float) and not isinstance(value, bool):
+                if f.name.endswith(NON_NEGATIVE_SUFFIXES) and value < 0:
+                    raise ConfigError(f"{key}: must not be negative, got {value}")
+                if f.name.endswith("_tau_s") and value <= 0:
+                    raise ConfigError(f"{key}: time constant must be positive, got {value}")
+                if key in POSITIVE and value <= 0:
+                    raise ConfigError(f"{key}: must be positive, got {value}")
+    interval, step = s.sensors.measurement_interval_s, s.filter.step_s
+    ratio = interval / step
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ConfigError(
+            f"sensors.measurement_interval_s: {interval} s is not a multiple of "
+            f"filter.step_s = {step} s"
+        )
+    if not -90.0 < s.station.lat_deg < 90.0:
+        raise ConfigError(f"station.lat_deg: must lie strictly between -90 and 90, got {s.station.lat_deg}")
+    if not 0.0 <= s.filter.gate_probability < 1.0:
+        raise ConfigError("filter.gate_probability: must lie in [0, 1)")
+    if not 0.0 <= s.faults.outlier_fraction <= 1.0:
+        raise ConfigError("faults.outlier_fraction: must lie in [0, 1]")
+    if s.orbit.altitude_m < 0:
+        raise ConfigError(f"orbit.altitude_m: must not be negative, got {s.orbit.altitude_m}")
+    if len(s.station.harmonics_deg) != len(s.station.harmonic_phases_deg):
+        raise ConfigError("station.harmonic_phases_deg: needs one phase per harmonic")
+
+
+def from_dict(data: dict[str, Any], base: Scenario | None = None) -> Scenario:
+    """Build a scenario from nested TOML-like data, rejecting unknown keys."""
+    flat: dict[str, Any] = {}
+    for section, body in data.items():
+        if not isinstance(body, dict):
+            raise ConfigError(f"unknown scenario key '{section}' (expected a [section])")
+        for key, value in body.items():
+            flat[f"{section}.{key}"] = value
+    return apply_overrides(base or Scenario(), flat)
+
+
+def load(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Load a scenario TOML file (default: the shipped nominal one) and apply overrides."""
+    if path is None:
+        text = resources.files("vorcal_link").joinpath("scenarios/nominal.toml").read_text()
+        name = "nominal.toml"
+    else:
+        try:
+            text = Path(path).read_text()
+        except OSError as exc:
+            raise ConfigError(f"cannot read scenario file '{path}': {exc.strerror}") from None
+        name = str(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{name}: not valid TOML ({exc})") from None
+    scenario = from_dict(data)
+    return apply_overrides(scenario, overrides or {})
+
+
+def parse_set_options(items: list[str] | None) -> dict[str, Any]:
+    """Parse ``key=value`` strings; values are read as TOML scalars where possible."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set expects key=value, got {item!r}")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        out[key.strip()] = value
+    return out

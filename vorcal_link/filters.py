@@ -1,0 +1,161 @@
+"""Filter designs: the full 20-state filter and reduced filters as selections of its states.
+
+A reduced filter is not a second model. It keeps a subset of the model's states and takes its
+matrices from the same A, Q, D, R. What it does with the states it drops is selectable:
+
+* ``noise``: each dropped Markov state becomes extra white noise where it acts. Instrument
+  errors act through A, so they add A_kd diag(q_eq) A_kd^T to the process noise of the kept
+  states, with q_eq = 2 sigma^2 min(T, horizon) (the low-frequency density of the Markov
+  process, capped so a 5 h bias is not treated as a random walk for 5 h). Altitude and range
+  errors act through D, so they add D_d diag(sigma^2) D_d^T to R.
+* ``consider`` (Schmidt-Kalman): the filter carries all 20 states in its covariance but never
+  updates the dropped ones (their gain rows are zero), so its claimed sigma stays honest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import model
+from .config import ConfigError, Scenario
+from .trajectory import Trajectory
+
+INS = model.STATES[:7]
+
+
+@dataclass(frozen=True)
+class FilterDesign:
+    """A filter: which of the model's states it estimates, and how it treats the rest."""
+
+    name: str
+    keep: tuple[str, ...]
+
+    @property
+    def n(self) -> int:
+        return len(self.keep)
+
+    @property
+    def indices(self) -> np.ndarray:
+        return np.array([model.IDX[k] for k in self.keep])
+
+    @property
+    def dropped(self) -> np.ndarray:
+        return np.array([i for i in range(model.N) if model.STATES[i] not in self.keep], int)
+
+    def selection(self) -> np.ndarray:
+        """S (n x 20): filter state = S @ model state."""
+        S = np.zeros((self.n, model.N))
+        S[np.arange(self.n), self.indices] = 1.0
+        return S
+
+
+# Why these states (docs/FILTERS.md has the numbers, `vorcal paper` regenerates them): the 7 INS
+# errors carry the position we want. Of the 13 Markov states, dropping one at a time and
+# computing the true calibration sigma against the full truth shows that the accelerometer
+# biases and scale factors cost most: on an orbit the centripetal acceleration turns round, so
+# a scale factor looks like a tilt that moves with bearing, and a bias confounds the tilt that
+# gyrocompassing reads the heading from. The east gyro drift comes next (it is what limits
+# gyrocompassing). The 10-state filter keeps the three that cost most (a greedy search over all
+# 3-of-13 choices picks the same set); the 12-state filter adds sa_E and nw_E.
+DESIGNS: dict[str, FilterDesign] = {
+    "20": FilterDesign("20", model.STATES),
+    "12": FilterDesign("12", INS + ("na_N", "na_E", "sa_N", "sa_E", "nw_E")),
+    "10": FilterDesign("10", INS + ("na_N", "na_E", "sa_N")),
+}
+
+
+def parse_filters(text: str) -> list[FilterDesign]:
+    """'20,12,10' -> designs; raises ConfigError naming an unknown filter."""
+    out = []
+    for name in (p.strip() for p in text.split(",") if p.strip()):
+        if name not in DESIGNS:
+            raise ConfigError(f"unknown filter '{name}' (choose from {', '.join(DESIGNS)})")
+        out.append(DESIGNS[name])
+    if not out:
+        raise ConfigError("no filter given")
+    return out
+
+
+@dataclass
+class ModelSeries:
+    """Discrete model along a trajectory: step k goes from t[k] to t[k+1]."""
+
+    t: np.ndarray  # (K+1,)
+    Phi: np.ndarray  # (K, n, n)
+    Qd: np.ndarray  # (K, n, n)
+    D: np.ndarray  # (K+1, 3, n)
+    R: np.ndarray  # (K+1, 3, 3)
+    P0: np.ndarray  # (n, n)
+
+    @property
+    def n(self) -> int:
+        return self.P0.shape[-1]
+
+
+def system_matrices(s: Scenario, traj: Trajectory, which: str, constant: bool = False) -> np.ndarray:
+    """A(t_k) for steps k = 0..K-1 along the trajectory, or one A at zero velocity (§6 f)."""
+    if constant:
+        z = np.zeros(len(traj) - 1)
+        lat = np.full_like(z, traj.lat[0])
+        return model.system_matrix(lat, z, z, z, z, s, which)
+    f_n, f_e = model.specific_force(traj.lat, traj.v_n, traj.v_e, traj.a_n, traj.a_e, s)
+    return model.system_matrix(traj.lat[:-1], traj.v_n[:-1], traj.v_e[:-1], f_n[:-1], f_e[:-1], s, which)
+
+
+def full_series(s: Scenario, traj: Trajectory, which: str, constant: bool = False) -> ModelSeries:
+    """The 20-state model along ``traj``; ``which`` is the A variant (paper or full)."""
+    dt = float(traj.t[1] - traj.t[0])
+    A = system_matrices(s, traj, which, constant)
+    if constant:
+        Phi1, Qd1 = model.discretize(A[0], model.process_noise_intensity(s), dt)
+        Phi, Qd = np.broadcast_to(Phi1, A.shape), np.broadcast_to(Qd1, A.shape)
+    else:
+        Phi, Qd = model.discretize(A, model.process_noise_intensity(s), dt)
+    station = model.Station.from_scenario(s)
+    D = model.measurement_matrix(traj.lat, traj.lon, traj.alt, station)
+    R = np.broadcast_to(model.measurement_noise(s), (len(traj), 3, 3))
+    return ModelSeries(traj.t, Phi, Qd, D, R, model.initial_covariance(s))
+
+
+def filter_series(s: Scenario, traj: Trajectory, design: FilterDesign) -> ModelSeries:
+    """What ``design`` believes along ``traj``: its own Phi, Qd, D, R, P0."""
+    full = full_series(s, traj, s.filter.model, s.filter.constant_transition)
+    if design.n == model.N or s.filter.reduced_treatment == "consider":
+        return full
+    return reduce_series(s, traj, design, full)
+
+
+def reduce_series(s: Scenario, traj: Trajectory, design: FilterDesign, full: ModelSeries) -> ModelSeries:
+    """Select the kept states and turn the dropped ones into added noise."""
+    k, d = design.indices, design.dropped
+    dt = float(traj.t[1] - traj.t[0])
+    A = system_matrices(s, traj, s.filter.model, s.filter.constant_transition)
+    tau, sig = model.markov_parameters(s)
+    tau_all = np.zeros(model.N)
+    sig_all = np.zeros(model.N)
+    tau_all[model.MARKOV], sig_all[model.MARKOV] = tau, sig
+    q_eq = 2 * sig_all[d] ** 2 * np.minimum(tau_all[d], s.filter.added_noise_horizon_s)
+    A_kd = A[:, k][:, :, d]
+    Qc = model.process_noise_intensity(s)[np.ix_(k, k)] + A_kd @ (q_eq[:, None] * np.swapaxes(A_kd, 1, 2))
+    Phi, Qd = model.discretize(A[:, k][:, :, k], Qc, dt)
+    D_d = full.D[:, :, d]
+    R = full.R + D_d @ (sig_all[d, None] ** 2 * np.swapaxes(D_d, 1, 2))
+    return ModelSeries(full.t, Phi, Qd, full.D[:, :, k], R, full.P0[np.ix_(k, k)])
+
+
+def gain_mask(s: Scenario, design: FilterDesign) -> np.ndarray | None:
+    """Schmidt-Kalman: zero gain on the dropped states of a consider filter."""
+    if design.n == model.N or s.filter.reduced_treatment != "consider":
+        return None
+    mask = np.zeros(model.N)
+    mask[design.indices] = 1.0
+    return mask
+
+
+def state_selection(s: Scenario, design: FilterDesign) -> np.ndarray:
+    """Map from model state to filter state (identity for full and consider filters)."""
+    if design.n == model.N or s.filter.reduced_treatment == "consider":
+        return np.eye(model.N)
+    return design.selection()

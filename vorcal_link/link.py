@@ -1,0 +1,907 @@
+"""MAVLink link layer: connection strings, connections, signing, validation and the receive loop.
+
+Everything that turns bytes from a socket, serial port or tlog into trusted messages lives here,
+so the pipeline downstream can assume every message it gets is decoded, authentic (when signing
+is on), in range and in time order. Whatever is dropped is counted by reason, never raised.
+No UI or simulator imports: the CLI, the gateway and the simulator all build on this module.
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import math
+import re
+import select
+import socket
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from vorcal_link import dialect
+from vorcal_link.errors import VorcalError
+
+__all__ = [
+    "REJECT_REASONS",
+    "ConnectionSpec",
+    "LinkError",
+    "LinkStats",
+    "MavlinkReceiver",
+    "RejectCounter",
+    "SigningConfig",
+    "ValidatorState",
+    "apply_signing",
+    "forward",
+    "load_signing_key",
+    "open_mavlink",
+    "parse_connection",
+    "send",
+    "validate",
+]
+
+
+class LinkError(VorcalError):
+    """A link problem worth one line to the user (bad connection string, port in use, ...)."""
+
+
+# --------------------------------------------------------------------------------------------
+# Connection strings
+# --------------------------------------------------------------------------------------------
+
+KINDS = ("udpin", "udpout", "tcp", "tcpin", "serial", "tlog", "mcap")
+DEFAULT_BAUD = 57600  # MAVProxy's default for serial masters
+_NET_PREFIXES = ("udpin", "udpout", "udp", "tcpin", "tcp")
+_LISTENING = ("udpin", "tcpin")
+_HELP = (
+    "expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, "
+    "DEVICE,BAUD, or a .tlog/.mcap file"
+)
+
+
+@dataclass(frozen=True)
+class ConnectionSpec:
+    """A parsed connection string. host/port for sockets, path (+baud) for serial and files."""
+
+    kind: str
+    host: str | None = None
+    port: int | None = None
+    path: str | None = None
+    baud: int | None = None
+
+    @property
+    def url(self) -> str:
+        """Canonical form, accepted back by parse_connection."""
+        if self.kind in ("udpin", "udpout", "tcp", "tcpin"):
+            return f"{self.kind}:{self.host}:{self.port}"
+        if self.kind == "serial":
+            return f"{self.path},{self.baud}"
+        return str(self.path)
+
+    @property
+    def is_file(self) -> bool:
+        return self.kind in ("tlog", "mcap")
+
+    def __str__(self) -> str:
+        return self.url
+
+
+def _parse_port(text: str, url: str) -> int:
+    if not text.isdigit() or not 1 <= int(text) <= 65535:
+        raise LinkError(f"bad port {text!r} in {url!r} (1..65535)")
+    return int(text)
+
+
+def _parse_baud(text: str, url: str) -> int:
+    if not text.isdigit() or not 50 <= int(text) <= 20_000_000:
+        raise LinkError(f"bad baud rate {text!r} in {url!r}")
+    return int(text)
+
+
+def _looks_like_serial(device: str) -> bool:
+    return device.startswith("/dev/") or re.fullmatch(r"(?i)com\d+", device) is not None
+
+
+def parse_connection(url: str) -> ConnectionSpec:
+    """Parse a MAVProxy-style connection string; raise LinkError saying what is wrong.
+
+    ``udp:`` is an alias of ``udpin:`` (as MAVProxy's --master treats it). IPv6 is not
+    supported because pymavlink splits addresses on ':'.
+    """
+    text = url.strip()
+    if not text:
+        raise LinkError("empty connection string")
+    lower = text.lower()
+    # Files first: a Windows path such as C:\logs\a.tlog contains a colon.
+    for suffix in ("tlog", "mcap"):
+        if lower.endswith("." + suffix):
+            return ConnectionSpec(kind=suffix, path=text)
+    prefix, sep, rest = text.partition(":")
+    if sep and prefix.lower() in _NET_PREFIXES:
+        kind = prefix.lower()
+        kind = "udpin" if kind == "udp" else kind
+        host, sep2, port_text = rest.rpartition(":")
+        if not sep2:
+            raise LinkError(f"missing port in {url!r} (expected {kind}:HOST:PORT)")
+        if ":" in host or host.startswith("["):
+            raise LinkError(f"bad host {host!r} in {url!r} (IPv6 is not supported)")
+        if not host:
+            if kind not in _LISTENING:
+                raise LinkError(f"missing host in {url!r} (expected {kind}:HOST:PORT)")
+            host = "0.0.0.0"
+        if any(c.isspace() for c in host):
+            raise LinkError(f"bad host {host!r} in {url!r}")
+        return ConnectionSpec(kind=kind, host=host, port=_parse_port(port_text, url))
+    # Serial: DEVICE,BAUD or DEVICE:BAUD or a bare device (default baud).
+    device, sep, baud_text = text.rpartition(",")
+    if sep:
+        if not device:
+            raise LinkError(f"missing serial device in {url!r}")
+        return ConnectionSpec(kind="serial", path=device, baud=_parse_baud(baud_text, url))
+    device, sep, baud_text = text.rpartition(":")
+    # /dev/serial/by-path names contain colons; a tail with '.', '-' or '/' is part of the path.
+    if sep and device and not re.search(r"[./-]", baud_text):
+        if _looks_like_serial(device):
+            return ConnectionSpec(kind="serial", path=device, baud=_parse_baud(baud_text, url))
+        if baud_text.isdigit():
+            raise LinkError(
+                f"unrecognised connection string {url!r}: for UDP write udpin:{device}:{baud_text}"
+            )
+    if _looks_like_serial(text):
+        return ConnectionSpec(kind="serial", path=text, baud=DEFAULT_BAUD)
+    raise LinkError(f"unrecognised connection string {url!r} ({_HELP})")
+
+
+# --------------------------------------------------------------------------------------------
+# Signing
+# --------------------------------------------------------------------------------------------
+
+_HEARTBEAT_ID = 0
+
+
+@dataclass(frozen=True, repr=False)
+class SigningConfig:
+    """MAVLink 2 signing settings. The key never appears in repr() or str()."""
+
+    key: bytes
+    sign_outgoing: bool = True
+    allow_unsigned_heartbeat: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.key, bytes) or len(self.key) != 32:
+            raise LinkError("signing key must be 32 bytes")
+
+    def __repr__(self) -> str:
+        return (
+            f"SigningConfig(key=<hidden>, sign_outgoing={self.sign_outgoing}, "
+            f"allow_unsigned_heartbeat={self.allow_unsigned_heartbeat})"
+        )
+
+    __str__ = __repr__
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """Read a signing key file: 64 hex digits (the raw key) or a passphrase.
+
+    A passphrase is hashed with SHA-256 of its UTF-8 bytes, as MAVProxy's ``signing setup``
+    does (MAVProxy encodes as ASCII and takes one word, so for interoperability use an ASCII
+    passphrase without spaces). Surrounding whitespace and the trailing newline are ignored.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LinkError(
+            f"cannot read signing key file {p.name!r}: {exc.__class__.__name__}"
+        ) from None
+    if not text:
+        raise LinkError(f"signing key file {p.name!r} is empty")
+    hex_text = text[2:] if text[:2].lower() == "0x" else text
+    if re.fullmatch(r"[0-9a-fA-F]{64}", hex_text):
+        return bytes.fromhex(hex_text)
+    return hashlib.sha256(text.encode("utf-8")).digest()
+
+
+def _signature_valid(key: bytes, frame: bytes) -> bool:
+    """True if a signed MAVLink 2 frame carries a correct signature for key (timestamp aside)."""
+    return hashlib.sha256(key + frame[:-6]).digest()[:6] == frame[-6:]
+
+
+def _harden_signature_check(mav: Any) -> None:
+    """Stop a forged packet from advancing a stream's replay timestamp.
+
+    pymavlink 2.4.50 stores the packet's timestamp for its (link, sysid, compid) stream before
+    it compares the signature, so one packet with a wrong key and a far-future timestamp would
+    make every later genuine packet look like a replay. We undo that store on failure.
+    """
+    if getattr(mav, "_vorcal_hardened", False):
+        return
+    original = mav.check_signature
+
+    def check_signature(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        streams = mav.signing.stream_timestamps
+        key = (msgbuf[-13], src_system, src_component)
+        before = streams.get(key)
+        ok = bool(original(msgbuf, src_system, src_component))
+        if not ok:
+            if before is None:
+                streams.pop(key, None)
+            else:
+                streams[key] = before
+        return ok
+
+    mav.check_signature = check_signature
+    mav._vorcal_hardened = True
+
+
+def apply_signing(conn: Any, cfg: SigningConfig) -> None:
+    """Turn on signing for a mavutil connection.
+
+    The unsigned-packet callback is always installed (even when it refuses everything) because
+    pymavlink only counts refused unsigned packets when there is a callback. Note that pymavlink
+    also asks this callback about packets whose signature failed, so an allowed HEARTBEAT is
+    accepted whether it is unsigned or badly signed.
+    """
+    allow_hb = cfg.allow_unsigned_heartbeat
+
+    def allow_unsigned(_mav: Any, msg_id: int) -> bool:
+        return allow_hb and msg_id == _HEARTBEAT_ID
+
+    conn.setup_signing(
+        cfg.key, sign_outgoing=cfg.sign_outgoing, allow_unsigned_callback=allow_unsigned
+    )
+    _harden_signature_check(conn.mav)
+
+
+def signing_status(conn: Any) -> str:
+    """Short human description of the connection's signing state (never the key)."""
+    signing = getattr(getattr(conn, "mav", None), "signing", None)
+    if signing is None or signing.secret_key is None:
+        return "off"
+    status = "on" if signing.sign_outgoing else "verify-only"
+    cb = signing.allow_unsigned_callback
+    try:
+        if cb is not None and cb(conn.mav, _HEARTBEAT_ID):
+            status += "+unsigned-heartbeat"
+    except Exception:  # a foreign callback; its answer is only cosmetic here
+        pass
+    return status
+
+
+# --------------------------------------------------------------------------------------------
+# Opening connections and sending
+# --------------------------------------------------------------------------------------------
+
+
+def open_mavlink(
+    url: str,
+    *,
+    source_system: int = 255,
+    source_component: int = 191,
+    signing: SigningConfig | None = None,
+    input: bool = True,
+) -> Any:
+    """Open a pymavlink connection speaking the vorcal dialect (MAVLink 2).
+
+    ``input`` only matters for the ``udp:`` alias: False makes it udpout, as in mavutil.
+    TCP clients are opened without pymavlink's autoreconnect (which blocks and prints);
+    MavlinkReceiver reconnects instead. ``.mcap`` files belong to the logs module.
+    """
+    spec = parse_connection(url)
+    if url.strip().lower().startswith("udp:") and not input:
+        spec = ConnectionSpec(kind="udpout", host=spec.host, port=spec.port)
+    if spec.kind == "mcap":
+        raise LinkError(f"{Path(str(spec.path)).name!r}: MCAP files are read by the logs module")
+    if not (1 <= source_system <= 255 and 0 <= source_component <= 255):
+        raise LinkError(f"bad source id {source_system}/{source_component}")
+    dialect.load()
+    from pymavlink import mavutil
+
+    common: dict[str, Any] = {
+        "source_system": source_system,
+        "source_component": source_component,
+        "dialect": dialect.DIALECT_NAME,
+    }
+    try:
+        if spec.kind in ("udpin", "udpout", "tcpin"):
+            conn = mavutil.mavlink_connection(f"{spec.kind}:{spec.host}:{spec.port}", **common)
+        elif spec.kind == "tcp":
+            conn = mavutil.mavlink_connection(
+                f"tcp:{spec.host}:{spec.port}", autoreconnect=False, retries=1, **common
+            )
+        elif spec.kind == "serial":
+            conn = mavutil.mavlink_connection(
+                str(spec.path), baud=spec.baud or DEFAULT_BAUD, **common
+            )
+        else:  # tlog
+            path = Path(str(spec.path))
+            if not path.is_file():
+                raise LinkError(f"no such log file: {path.name!r}")
+            conn = mavutil.mavlink_connection(str(path), **common)
+    except LinkError:
+        raise
+    except ImportError as exc:
+        raise LinkError(f"cannot open {spec.url!r}: {exc} (serial links need pyserial)") from None
+    except Exception as exc:  # socket, serial and mmap errors: one line for the user
+        raise LinkError(f"cannot open {spec.url!r}: {exc}") from None
+    if signing is not None:
+        apply_signing(conn, signing)
+    return conn
+
+
+def send(conn: Any, msg: Any) -> bytes:
+    """Pack msg as our system (sequence number, signing) and write it; return the bytes sent."""
+    conn.mav.send(msg)
+    return bytes(msg.get_msgbuf())
+
+
+def forward(conn: Any, msg_or_frame: Any) -> None:
+    """Write a received frame unchanged (original sysid, seq and signature) to another link."""
+    frame = (
+        msg_or_frame if isinstance(msg_or_frame, (bytes, bytearray)) else msg_or_frame.get_msgbuf()
+    )
+    conn.write(bytes(frame))
+
+
+# --------------------------------------------------------------------------------------------
+# Rejects and validation
+# --------------------------------------------------------------------------------------------
+
+REJECT_REASONS = (
+    "bad_crc_or_frame",
+    "bad_length",
+    "unsigned",
+    "bad_signature",
+    "replay",
+    "unknown_id",
+    "non_finite",
+    "out_of_range",
+    "time_backwards",
+    "duplicate",
+)
+
+
+class RejectCounter(Counter[str]):
+    """reason -> number of rejected packets, plus what was accepted (total and by type)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.accepted = 0
+        self.accepted_by_type: Counter[str] = Counter()
+
+    def reject(self, reason: str, n: int = 1) -> None:
+        self[reason] += n
+
+    def accept(self, msg_type: str) -> None:
+        self.accepted += 1
+        self.accepted_by_type[msg_type] += 1
+
+    @property
+    def rejected(self) -> int:
+        return sum(self.values())
+
+    def as_dict(self) -> dict[str, int]:
+        return {k: v for k, v in sorted(self.items()) if v}
+
+
+_TIME_FIELD = {
+    "ATTITUDE": "time_boot_ms",
+    "GLOBAL_POSITION_INT": "time_boot_ms",
+    "ALTITUDE": "time_usec",
+    "SYSTEM_TIME": "time_boot_ms",
+    "VORCAL_LASER_RANGE": "time_usec",
+    "VORCAL_LOS_ANGLES": "time_usec",
+    "VORCAL_VOR_RADIAL": "time_usec",
+    "VORCAL_FILTER_STATUS": "time_usec",
+    "VORCAL_PROFILE_POINT": "time_usec",
+}
+# Fields that split one message type into independent time streams (per filter, per bin).
+_STREAM_FIELDS = {
+    "VORCAL_FILTER_STATUS": ("filter_states",),
+    "VORCAL_PROFILE_POINT": ("filter_states", "bin_index"),
+}
+
+_EPS = 1e-6  # float32 rounding: float32(pi) > math.pi
+_PI = math.pi
+VOR_BAND_KHZ = (108_000, 117_950)
+MAX_LASER_RANGE_M = 100_000.0
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def _within(v: float, lo: float, hi: float) -> bool:
+    return lo - _EPS <= v <= hi + _EPS
+
+
+def _check_attitude(m: Any) -> str | None:
+    if not _finite(m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed):
+        return "non_finite"
+    if not (_within(m.roll, -_PI, _PI) and _within(m.pitch, -_PI, _PI)):
+        return "out_of_range"
+    # Some autopilots report yaw in 0..2pi, others in -pi..pi.
+    return None if _within(m.yaw, -_PI, 2 * _PI) else "out_of_range"
+
+
+def _check_global_position(m: Any) -> str | None:
+    if not (-900_000_000 <= m.lat <= 900_000_000 and -1_800_000_000 <= m.lon <= 1_800_000_000):
+        return "out_of_range"
+    if not -1_000_000 <= m.alt <= 20_000_000:
+        return "out_of_range"
+    return None if (m.hdg <= 35999 or m.hdg == 65535) else "out_of_range"
+
+
+def _check_altitude(m: Any) -> str | None:
+    if not _finite(m.altitude_amsl):
+        return "non_finite"
+    return None if -1000.0 <= m.altitude_amsl <= 20000.0 else "out_of_range"
+
+
+def _check_laser(m: Any) -> str | None:
+    if not _finite(m.range_m, m.strength):
+        return "non_finite"
+    if not 0.0 < m.range_m < MAX_LASER_RANGE_M or not _within(m.strength, 0.0, 1.0):
+        return "out_of_range"
+    return None
+
+
+def _check_los(m: Any) -> str | None:
+    if not _finite(m.azimuth_rad, m.elevation_rad):
+        return "non_finite"
+    if abs(m.azimuth_rad) > 2 * _PI + _EPS or abs(m.elevation_rad) > _PI / 2 + _EPS:
+        return "out_of_range"
+    return None
+
+
+def _check_vor(m: Any) -> str | None:
+    if not _finite(m.radial_deg, m.signal_dbm):
+        return "non_finite"
+    # 360 is accepted: receivers show north as 360; consumers reduce radials modulo 360.
+    if not 0.0 <= m.radial_deg <= 360.0:
+        return "out_of_range"
+    lo, hi = VOR_BAND_KHZ
+    return None if lo <= m.frequency_khz <= hi else "out_of_range"
+
+
+_CHECKS: dict[str, Callable[[Any], str | None]] = {
+    "ATTITUDE": _check_attitude,
+    "GLOBAL_POSITION_INT": _check_global_position,
+    "ALTITUDE": _check_altitude,
+    "VORCAL_LASER_RANGE": _check_laser,
+    "VORCAL_LOS_ANGLES": _check_los,
+    "VORCAL_VOR_RADIAL": _check_vor,
+}
+
+
+@dataclass
+class ValidatorState:
+    """Per-stream memory for validate(): last time and payload, and sender-restart detection.
+
+    A sender that reboots restarts its clock near zero; after ``restart_after`` consecutive,
+    increasing timestamps that are all behind the last accepted one, the stream is re-based
+    instead of being rejected forever. Messages until then count as time_backwards.
+    """
+
+    restart_after: int = 5
+    last: dict[tuple, tuple[int, bytes]] = field(default_factory=dict)
+    backwards: dict[tuple, tuple[int, int]] = field(default_factory=dict)
+    restarts: int = 0
+
+
+def validate(msg: Any, state: ValidatorState) -> str | None:
+    """Return a reject reason for msg, or None if the pipeline may use it.
+
+    Ranges are checked for the types the pipeline consumes; time order (per sysid, compid,
+    type) for every type with a time field in _TIME_FIELD. Other types pass unchecked.
+    """
+    mtype = msg.get_type()
+    check = _CHECKS.get(mtype)
+    if check is not None:
+        reason = check(msg)
+        if reason is not None:
+            return reason
+    tfield = _TIME_FIELD.get(mtype)
+    if tfield is None:
+        return None
+    t = getattr(msg, tfield)
+    key: tuple = (msg.get_srcSystem(), msg.get_srcComponent(), mtype)
+    extra = _STREAM_FIELDS.get(mtype)
+    if extra:
+        key += tuple(getattr(msg, f) for f in extra)
+    payload = bytes(msg.get_payload() or b"")
+    prev = state.last.get(key)
+    if prev is not None:
+        prev_t, prev_payload = prev
+        if t < prev_t:
+            streak, last_t = state.backwards.get(key, (0, -1))
+            streak = streak + 1 if t > last_t else 1
+            if streak < state.restart_after:
+                state.backwards[key] = (streak, t)
+                return "time_backwards"
+            state.restarts += 1
+        elif t == prev_t and payload == prev_payload:
+            return "duplicate"
+    state.backwards.pop(key, None)
+    state.last[key] = (t, payload)
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# Receiving
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class LinkStats:
+    """Snapshot of link health for the dashboard and the run report."""
+
+    rates_hz: dict[str, float]
+    counts: dict[str, int]
+    heartbeat_age_s: float | None
+    packets_received: int
+    packets_lost: int
+    loss_fraction: float
+    loss_by_source: dict[tuple[int, int], float]
+    accepted: int
+    rejects: dict[str, int]
+    signing: str
+    connected: bool
+    reconnects: int
+    sender_restarts: int
+    io_errors: int
+    eof: bool
+
+
+def _classify_bad_data(msg: Any, signing: Any) -> str:
+    """Map pymavlink's BAD_DATA reason text onto our short reject reasons."""
+    reason = str(getattr(msg, "reason", "") or "")
+    if reason.startswith("Invalid signature"):
+        frame = bytes(getattr(msg, "data", b"") or b"")
+        signed = len(frame) >= 25 and frame[0] == 0xFD and bool(frame[2] & 0x01)
+        if not signed:
+            return "unsigned"
+        key = getattr(signing, "secret_key", None)
+        # A correct signature that was still refused failed the timestamp test: a replay.
+        return (
+            "replay" if key is not None and _signature_valid(bytes(key), frame) else "bad_signature"
+        )
+    if "length" in reason.lower():
+        return "bad_length"
+    return "bad_crc_or_frame"
+
+
+class MavlinkReceiver:
+    """Read, decode, authenticate and validate messages from a mavutil connection.
+
+    poll() returns only accepted messages, each with its receive time (wall clock for live
+    links, the log's timestamp for tlogs); everything else is counted in ``rejects``. It never
+    raises on bad input. A TCP client link that drops is reconnected from poll(), at most once
+    per ``reconnect_interval_s``, without blocking for longer than the poll timeout allows.
+    """
+
+    def __init__(
+        self,
+        conn: Any,
+        *,
+        types: Iterable[str] | None = None,
+        check_fields: bool = True,
+        rate_window_s: float = 5.0,
+        reconnect_interval_s: float = 1.0,
+        max_batch: int = 20000,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        dialect.load()
+        from pymavlink import mavutil
+
+        self.conn = conn
+        self.types = frozenset(types) if types is not None else None
+        self.check_fields = check_fields
+        self.rate_window_s = rate_window_s
+        self.reconnect_interval_s = reconnect_interval_s
+        self.max_batch = max_batch
+        self.clock = clock
+        self.rejects = RejectCounter()
+        self.validator = ValidatorState()
+        self.reconnects = 0
+        self.io_errors = 0
+        self.eof = False
+        self._is_udp = isinstance(conn, mavutil.mavudp)
+        self._is_tcp = isinstance(conn, mavutil.mavtcp)
+        self._is_tcpin = isinstance(conn, mavutil.mavtcpin)
+        self._is_file = isinstance(conn, mavutil.mavlogfile)
+        self._next_reconnect = 0.0
+        self._deadline = 0.0
+        self._now = 0.0
+        self._times: dict[str, deque[float]] = {}
+        self._first_seen: dict[str, float] = {}
+        self._last_heartbeat: float | None = None
+        self._last_seq: dict[tuple[int, int], int] = {}
+        self._seq_received: Counter[tuple[int, int]] = Counter()
+        self._seq_lost: Counter[tuple[int, int]] = Counter()
+
+    # -- public ---------------------------------------------------------------------------
+
+    def poll(self, timeout: float = 0.0) -> list[tuple[float, Any]]:
+        """Wait up to timeout seconds for accepted messages; return all that are available."""
+        deadline = self._deadline = time.monotonic() + max(0.0, timeout)
+        out: list[tuple[float, Any]] = []
+        while True:
+            try:
+                self._drain(out)
+            except Exception:  # an unexpected parser or OS failure must not kill the caller
+                self.io_errors += 1
+                self._reset_parser()
+            remaining = deadline - time.monotonic()
+            if out or remaining <= 0 or self.eof:
+                return out
+            self._wait(remaining)
+
+    def stats(self) -> LinkStats:
+        now = self._now if self._is_file else self.clock()
+        rates: dict[str, float] = {}
+        for mtype, times in self._times.items():
+            self._prune(times, now)
+            # At least 1 s, so the first few messages do not read as a huge rate.
+            span = min(self.rate_window_s, max(now - self._first_seen[mtype], 1.0))
+            rates[mtype] = len(times) / span if times else 0.0
+        received = sum(self._seq_received.values())
+        lost = sum(self._seq_lost.values())
+        by_source = {
+            src: self._seq_lost[src] / (self._seq_lost[src] + n)
+            for src, n in self._seq_received.items()
+        }
+        return LinkStats(
+            rates_hz=rates,
+            counts=dict(self.rejects.accepted_by_type),
+            heartbeat_age_s=None if self._last_heartbeat is None else now - self._last_heartbeat,
+            packets_received=received,
+            packets_lost=lost,
+            loss_fraction=lost / (lost + received) if lost + received else 0.0,
+            loss_by_source=by_source,
+            accepted=self.rejects.accepted,
+            rejects=self.rejects.as_dict(),
+            signing=signing_status(self.conn),
+            connected=self.connected,
+            reconnects=self.reconnects,
+            sender_restarts=self.validator.restarts,
+            io_errors=self.io_errors,
+            eof=self.eof,
+        )
+
+    @property
+    def connected(self) -> bool:
+        if self._is_tcp or self._is_tcpin:
+            return getattr(self.conn, "port", None) is not None
+        return not self.eof
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except Exception:
+            pass
+
+    # -- reading --------------------------------------------------------------------------
+
+    def _drain(self, out: list[tuple[float, Any]]) -> None:
+        if self._is_file:
+            self._drain_file(out)
+            return
+        budget = self.max_batch
+        while budget > 0:
+            data = self._read_chunk()
+            if not data:
+                return
+            budget -= 1
+            t = self.clock()
+            self._now = t
+            try:
+                msgs = self.conn.mav.parse_buffer(data) or []
+            except Exception:
+                self.rejects.reject("bad_crc_or_frame")
+                self._reset_parser()
+                continue
+            for m in msgs:
+                self._handle(t, m, out)
+            if self._is_udp and self.conn.mav.buf_len() > 0:
+                # A datagram ended inside a frame: drop the stub so it cannot swallow the next
+                # datagram's packets.
+                self.rejects.reject("bad_length")
+                self._reset_parser()
+
+    def _drain_file(self, out: list[tuple[float, Any]]) -> None:
+        for _ in range(self.max_batch):
+            m = self.conn.recv_msg()
+            if m is None:
+                self.eof = True
+                return
+            t = float(getattr(m, "_timestamp", 0.0) or 0.0)
+            self._now = t
+            self._handle(t, m, out)
+
+    def _read_chunk(self) -> bytes:
+        """One datagram (UDP) or whatever bytes are waiting (TCP, serial); b'' if none."""
+        conn = self.conn
+        if self._is_udp:
+            try:
+                data = conn.recv()
+            except OSError:
+                self.io_errors += 1
+                return b""
+            return bytes(data) if data else b""
+        if self._is_tcp:
+            return self._read_tcp_client()
+        if self._is_tcpin:
+            return self._read_tcp_server()
+        try:
+            data = conn.recv(65536)
+        except OSError:
+            self.io_errors += 1
+            return b""
+        return bytes(data) if data else b""
+
+    def _read_tcp_client(self) -> bytes:
+        conn = self.conn
+        if conn.port is None:
+            self._try_reconnect()
+            if conn.port is None:
+                return b""
+        try:
+            data = conn.port.recv(65536)
+        except BlockingIOError:
+            return b""
+        except OSError:
+            self._drop_tcp()
+            return b""
+        if not data:  # orderly shutdown by the peer
+            self._drop_tcp()
+        return data
+
+    def _read_tcp_server(self) -> bytes:
+        conn = self.conn
+        if conn.port is None:
+            try:
+                sock, _addr = conn.listen.accept()
+            except OSError:
+                return b""
+            sock.setblocking(False)
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            conn.port = sock
+            conn.fd = sock.fileno()
+            self._reset_parser()
+        try:
+            data = conn.port.recv(65536)
+        except BlockingIOError:
+            return b""
+        except OSError:
+            data = b""
+        if not data:
+            try:
+                conn.port.close()
+            finally:
+                conn.port = None
+                conn.fd = conn.listen.fileno()
+            self._reset_parser()
+        return data
+
+    def _drop_tcp(self) -> None:
+        conn = self.conn
+        try:
+            if conn.port is not None:
+                conn.port.close()
+        except OSError:
+            pass
+        conn.port = None
+        self._reset_parser()
+        self._next_reconnect = time.monotonic() + self.reconnect_interval_s
+
+    def _try_reconnect(self) -> None:
+        now = time.monotonic()
+        if now < self._next_reconnect:
+            return
+        self._next_reconnect = now + self.reconnect_interval_s
+        # Bounded by what is left of the current poll, so poll(timeout) keeps its promise.
+        timeout = min(0.5, max(0.05, self._deadline - now))
+        try:
+            sock = socket.create_connection(self.conn.destination_addr, timeout=timeout)
+        except OSError:
+            return
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.conn.port = sock
+        self.conn.fd = sock.fileno()
+        self.reconnects += 1
+
+    def _wait(self, remaining: float) -> None:
+        sock = self._wait_object()
+        if sock is None:
+            if self._is_tcp:  # disconnected: sleep until the next reconnect attempt is due
+                due = self._next_reconnect - time.monotonic()
+                if due > 0:
+                    time.sleep(min(remaining, due))
+                else:
+                    self._try_reconnect()
+            else:
+                time.sleep(min(remaining, 0.01))
+            return
+        try:
+            select.select([sock], [], [], remaining)
+        except (OSError, ValueError) as exc:
+            if getattr(exc, "errno", None) != errno.EINTR:
+                self.io_errors += 1
+                time.sleep(min(remaining, 0.01))
+
+    def _wait_object(self) -> Any:
+        conn = self.conn
+        if self._is_tcp:
+            return conn.port
+        if self._is_tcpin:
+            return conn.port if conn.port is not None else conn.listen
+        if self._is_udp:
+            return conn.port
+        fd = getattr(conn, "fd", None)
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
+    def _reset_parser(self) -> None:
+        mav = getattr(self.conn, "mav", None)
+        if mav is None:
+            return
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = 8  # HEADER_LEN_V1 + 2, pymavlink's initial value
+        mav.have_prefix_error = False
+
+    # -- per message ----------------------------------------------------------------------
+
+    def _handle(self, t: float, m: Any, out: list[tuple[float, Any]]) -> None:
+        mtype = m.get_type()
+        if mtype == "BAD_DATA":
+            self.rejects.reject(_classify_bad_data(m, self.conn.mav.signing))
+            return
+        if mtype.startswith("UNKNOWN_"):
+            self.rejects.reject("unknown_id")
+            return
+        self._track_seq(m)
+        if self.check_fields:
+            try:
+                reason = validate(m, self.validator)
+            except Exception:
+                reason = "bad_crc_or_frame"
+            if reason is not None:
+                self.rejects.reject(reason)
+                return
+        self.rejects.accept(mtype)
+        self._count_rate(mtype, t)
+        if mtype == "HEARTBEAT":
+            self._last_heartbeat = t
+        if not self._is_file:
+            try:
+                self.conn.post_message(m)  # keep mavutil's own per-system state current
+            except Exception:
+                pass
+        if self.types is None or mtype in self.types:
+            out.append((t, m))
+
+    def _track_seq(self, m: Any) -> None:
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        seq = m.get_seq()
+        last = self._last_seq.get(src)
+        if last is not None and seq != last:  # seq == last: a duplicated frame, not a loss
+            self._seq_lost[src] += (seq - last - 1) % 256
+        self._last_seq[src] = seq
+        self._seq_received[src] += 1
+
+    def _count_rate(self, mtype: str, t: float) -> None:
+        times = self._times.get(mtype)
+        if times is None:
+            times = self._times[mtype] = deque()
+            self._first_seen[mtype] = t
+        times.append(t)
+        self._prune(times, t)
+
+    def _prune(self, times: deque[float], now: float) -> None:
+        horizon = now - self.rate_window_s
+        while times and times[0] < horizon:
+            times.popleft()

@@ -1,0 +1,80 @@
+"""Writing results: CSV tables, JSON documents, Markdown tables and PNG plots.
+
+Plots use matplotlib's Agg backend, so they need no display.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def to_jsonable(obj: Any) -> Any:
+    """numpy arrays and scalars to lists and floats; NaN and Inf to null (JSON has neither)."""
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return to_jsonable(obj.item())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def dumps(obj: Any, **kw: Any) -> str:
+    return json.dumps(to_jsonable(obj), **kw)
+
+
+def write_json(path: Path, obj: Any) -> Path:
+    path.write_text(dumps(obj, indent=1) + "\n")
+    return path
+
+
+def write_csv(path: Path, columns: dict[str, Sequence[Any]], digits: int = 9) -> Path:
+    """One column per key; floats written with ``digits`` significant digits."""
+    names = list(columns)
+    rows = zip(*(columns[n] for n in names), strict=True)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(names)
+        for row in rows:
+            w.writerow([f"{v:.{digits}g}" if isinstance(v, float | np.floating) else v for v in row])
+    return path
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
+    def cell(v: Any) -> str:
+        if isinstance(v, float | np.floating):
+            return f"{v:.3f}" if abs(v) >= 1e-3 or v == 0 else f"{v:.2e}"
+        return str(v)
+
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(cell(v) for v in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def text_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
+    """A plain aligned table for the terminal."""
+    rows = [[f"{v:.3f}" if isinstance(v, float | np.floating) else str(v) for v in r] for r in rows]
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
+    fmt = "  ".join(f"{{:>{w}}}" for w in widths)
+    return "\n".join([fmt.format(*header), fmt.format(*("-" * w for w in widths))] + [fmt.format(*r) for r in rows])
+
+
+def pyplot():
+    """matplotlib.pyplot on the Agg backend, imported only when a plot is drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
