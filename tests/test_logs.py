@@ -600,8 +600,9 @@ def test_sigkill_loses_at_most_a_second(recorded: dict[str, Any]) -> None:
         list(iter_mcap_mavlink(d / "kill.mcap"))
     mc = list(iter_mcap_mavlink(d / "kill.mcap", salvage=True))
     assert mc[-1].t_unix_s > t_kill - 1.0
-    # What the MCAP salvaged is exactly the start of what the tlog holds.
-    assert [r.raw for r in mc] == [r.raw for r in tl[: len(mc)]]
+    # Both hold the same stream; either may have flushed a little more than the other.
+    n = min(len(mc), len(tl))
+    assert n > 200 and [r.raw for r in mc[:n]] == [r.raw for r in tl[:n]]
 
 
 def test_sigint_closes_cleanly(recorded: dict[str, Any]) -> None:
@@ -615,3 +616,36 @@ def test_sigint_closes_cleanly(recorded: dict[str, Any]) -> None:
         assert len(list(make_reader(f).iter_messages())) == n
     assert abs(n - len(tl)) <= 1  # the interrupt may fall between the two writes
     assert len(list(iter_mcap_mavlink(d / "int.mcap"))) == n
+
+
+def test_timer_flushes_without_further_writes(tmp_path: Path) -> None:
+    msgs = _common_messages(20)
+    with TlogWriter(tmp_path / "f.tlog") as tw, McapRecorder(tmp_path / "f.mcap") as mr:
+        for t, m in msgs:
+            tw.write(m.get_msgbuf(), t)
+            mr.write_mavlink(m, t)
+        time.sleep(0.8)  # > flush interval; nothing else is written
+        assert len(list(iter_tlog(tmp_path / "f.tlog"))) == len(msgs)
+        assert len(list(iter_mcap_mavlink(tmp_path / "f.mcap", salvage=True))) == len(msgs)
+
+
+def test_mcap_finished_when_main_thread_ends_without_close(tmp_path: Path) -> None:
+    script = textwrap.dedent(
+        """
+        import os, sys
+        os.environ["MAVLINK20"] = "1"
+        from pymavlink.dialects.v20 import common as m
+        from vorcal_link.logs import McapRecorder
+        r = McapRecorder(sys.argv[1])
+        mav = m.MAVLink(None, 1, 1)
+        for i in range(10):
+            msg = m.MAVLink_attitude_message(i, 0, 0, 0, 0, 0, 0)
+            msg.pack(mav)
+            r.write_mavlink(msg, 1.7e9 + i)
+        raise SystemExit(3)
+        """
+    )
+    path = tmp_path / "forgot.mcap"
+    assert subprocess.run([sys.executable, "-c", script, str(path)], timeout=30).returncode == 3
+    with open(path, "rb") as f:
+        assert make_reader(f).get_summary().statistics.message_count == 10

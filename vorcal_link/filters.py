@@ -44,12 +44,6 @@ class FilterDesign:
     def dropped(self) -> np.ndarray:
         return np.array([i for i in range(model.N) if model.STATES[i] not in self.keep], int)
 
-    def selection(self) -> np.ndarray:
-        """S (n x 20): filter state = S @ model state."""
-        S = np.zeros((self.n, model.N))
-        S[np.arange(self.n), self.indices] = 1.0
-        return S
-
 
 # Why these states (docs/FILTERS.md has the numbers, `vorcal paper` regenerates them): the 7 INS
 # errors carry the position we want. Of the 13 Markov states, dropping one at a time and
@@ -121,41 +115,78 @@ def full_series(s: Scenario, traj: Trajectory, which: str, constant: bool = Fals
 
 def filter_series(s: Scenario, traj: Trajectory, design: FilterDesign) -> ModelSeries:
     """What ``design`` believes along ``traj``: its own Phi, Qd, D, R, P0."""
-    full = full_series(s, traj, s.filter.model, s.filter.constant_transition)
-    if design.n == model.N or s.filter.reduced_treatment == "consider":
-        return full
-    return reduce_series(s, traj, design, full)
-
-
-def reduce_series(s: Scenario, traj: Trajectory, design: FilterDesign, full: ModelSeries) -> ModelSeries:
-    """Select the kept states and turn the dropped ones into added noise."""
-    k, d = design.indices, design.dropped
     dt = float(traj.t[1] - traj.t[0])
     A = system_matrices(s, traj, s.filter.model, s.filter.constant_transition)
+    if s.filter.constant_transition:
+        Phi1, Qd1 = process_model(s, design, A[:1], dt)
+        steps = A.shape[:1]
+        Phi, Qd = np.broadcast_to(Phi1[0], steps + Phi1.shape[1:]), np.broadcast_to(Qd1[0], steps + Qd1.shape[1:])
+    else:
+        Phi, Qd = process_model(s, design, A, dt)
+    station = model.Station.from_scenario(s)
+    D_full = model.measurement_matrix(traj.lat, traj.lon, traj.alt, station)
+    D, R = measurement_model(s, design, D_full)
+    P0 = model.initial_covariance(s)
+    k = filter_indices(s, design)
+    return ModelSeries(traj.t, Phi, Qd, D, R, P0[np.ix_(k, k)])
+
+
+def filter_indices(s: Scenario, design: FilterDesign) -> np.ndarray:
+    """Model states the filter carries: its kept states, or all 20 for a consider filter."""
+    if design.n == model.N or s.filter.reduced_treatment == "consider":
+        return np.arange(model.N)
+    return design.indices
+
+
+def _added_noise(s: Scenario, dropped: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Equivalent white-noise intensity q_eq and variance sigma^2 of the dropped states."""
     tau, sig = model.markov_parameters(s)
-    tau_all = np.zeros(model.N)
-    sig_all = np.zeros(model.N)
+    tau_all, sig_all = np.ones(model.N), np.zeros(model.N)
     tau_all[model.MARKOV], sig_all[model.MARKOV] = tau, sig
-    q_eq = 2 * sig_all[d] ** 2 * np.minimum(tau_all[d], s.filter.added_noise_horizon_s)
-    A_kd = A[:, k][:, :, d]
-    Qc = model.process_noise_intensity(s)[np.ix_(k, k)] + A_kd @ (q_eq[:, None] * np.swapaxes(A_kd, 1, 2))
-    Phi, Qd = model.discretize(A[:, k][:, :, k], Qc, dt)
-    D_d = full.D[:, :, d]
-    R = full.R + D_d @ (sig_all[d, None] ** 2 * np.swapaxes(D_d, 1, 2))
-    return ModelSeries(full.t, Phi, Qd, full.D[:, :, k], R, full.P0[np.ix_(k, k)])
+    q_eq = 2 * sig_all[dropped] ** 2 * np.minimum(tau_all[dropped], s.filter.added_noise_horizon_s)
+    return q_eq, sig_all[dropped] ** 2
+
+
+def process_model(s: Scenario, design: FilterDesign, A: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Phi and Qd (..., n, n) of ``design`` over ``dt`` from the full A (..., 20, 20).
+
+    A full or consider filter discretises the whole model. A reduced filter keeps the rows and
+    columns of its states and adds A_kd diag(q_eq) A_kd^T for the dropped instrument errors.
+    """
+    Qc = model.process_noise_intensity(s)
+    k = filter_indices(s, design)
+    if len(k) == model.N:
+        return model.discretize(A, Qc, dt)
+    d = design.dropped
+    q_eq, _ = _added_noise(s, d)
+    A_kd = A[..., k, :][..., :, d]
+    Qc_f = Qc[np.ix_(k, k)] + A_kd @ (q_eq[:, None] * np.swapaxes(A_kd, -1, -2))
+    return model.discretize(A[..., k, :][..., :, k], Qc_f, dt)
+
+
+def measurement_model(s: Scenario, design: FilterDesign, D_full: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """D (..., 3, n) and R (..., 3, 3) of ``design``: dropped states that enter the
+    measurements (altitude and range errors) become measurement noise D_d diag(sigma^2) D_d^T."""
+    R = np.broadcast_to(model.measurement_noise(s), D_full.shape[:-2] + (3, 3))
+    k = filter_indices(s, design)
+    if len(k) == model.N:
+        return D_full, R
+    d = design.dropped
+    _, var = _added_noise(s, d)
+    D_d = D_full[..., :, d]
+    return D_full[..., :, k], R + D_d @ (var[:, None] * np.swapaxes(D_d, -1, -2))
 
 
 def gain_mask(s: Scenario, design: FilterDesign) -> np.ndarray | None:
     """Schmidt-Kalman: zero gain on the dropped states of a consider filter."""
     if design.n == model.N or s.filter.reduced_treatment != "consider":
         return None
-    mask = np.zeros(model.N)
-    mask[design.indices] = 1.0
-    return mask
+    return np.isin(np.arange(model.N), design.indices).astype(float)
 
 
 def state_selection(s: Scenario, design: FilterDesign) -> np.ndarray:
-    """Map from model state to filter state (identity for full and consider filters)."""
-    if design.n == model.N or s.filter.reduced_treatment == "consider":
-        return np.eye(model.N)
-    return design.selection()
+    """S (n x 20): filter state = S @ model state (identity for full and consider filters)."""
+    k = filter_indices(s, design)
+    S = np.zeros((len(k), model.N))
+    S[np.arange(len(k)), k] = 1.0
+    return S

@@ -2,12 +2,13 @@
 
 A log file is just another message source for the pipeline, so reading is built for speed:
 :func:`iter_tlog` frames packets by their headers and never decodes a payload; the caller
-decodes only the message ids it needs (``mav.decode(raw)``), which is several times faster than
-pymavlink's ``recv_match`` loop on a long log.
+decodes only the message ids it needs (``mav.decode(bytearray(raw))``), which is two to three
+times faster than pymavlink's ``recv_match`` loop on a long log (``bench/bench_decode.py``).
 
-Both writers flush on a wall-clock timer from a daemon thread (default every 0.5 s), so a
-recorder killed with SIGKILL loses at most the last fraction of a second; the readers have a
-``salvage`` mode that recovers every complete record from such a file.
+Both writers flush on a wall-clock timer in a background thread (default every 0.5 s, and
+whether or not messages keep coming), so a recorder killed with SIGKILL loses at most about
+that much; the readers have a ``salvage`` mode that recovers every complete record of such a
+file.
 
 tlog layout (MAVProxy): each record is an 8-byte big-endian unsigned microsecond Unix timestamp
 followed by one raw MAVLink 1 or 2 packet. pymavlink's tlog reader takes the low 2 bits of the
@@ -56,6 +57,7 @@ __all__ = [
     "iter_mcap_mavlink",
     "iter_tlog",
     "mavlink_crc",
+    "mavlink_json_schema",
     "open_log",
 ]
 
@@ -158,7 +160,7 @@ def crc_extra_map(module: Any, msgids: Collection[int] | None = None) -> dict[in
 
 
 # ---------------------------------------------------------------------------------------------
-# Periodic flushing shared by both writers
+# Periodic flushing (tlog)
 # ---------------------------------------------------------------------------------------------
 
 
@@ -218,7 +220,8 @@ class TlogWriter:
     The file is flushed to the OS every ``flush_interval_s`` (default 0.5 s) and on close, so
     after a SIGKILL everything older than that is readable (``iter_tlog(..., salvage=True)``
     drops the one partial record at the end). ``fsync=True`` also survives power loss, at a
-    syscall per flush. SIGINT needs nothing special: the ``with`` block closes the file.
+    syscall per flush. SIGINT needs nothing special: each record is a single ``write`` call,
+    so a KeyboardInterrupt cannot split one, and the ``with`` block closes the file.
     """
 
     def __init__(
@@ -256,6 +259,8 @@ class TlogWriter:
         with self._lock:
             if self._f.closed:
                 raise ValueError("write to a closed TlogWriter")
+            if self._flusher.error is not None:
+                raise OSError(f"tlog {self.path}: flush failed: {self._flusher.error}")
             self._f.write(rec)
             self._dirty = True
             self.records += 1
@@ -421,23 +426,32 @@ def _tlog_scan(
     frames = records = 0
     try:
         while pos < end:
-            # Fast path, inline: a complete record whose CRC was not asked for.
+            # Fast path, inline: a complete record, CRC-valid if its CRC was asked for.
             if end - pos >= 18:
                 magic = buf[pos + 8]
                 if magic == MAVLINK2_MAGIC:
                     n = 20 + buf[pos + 9] + (_SIGNATURE_LEN if buf[pos + 10] & 1 else 0)
                     msgid = buf[pos + 15] | (buf[pos + 16] << 8) | (buf[pos + 17] << 16)
+                    body_end = pos + 18 + buf[pos + 9]
                 elif magic == MAVLINK1_MAGIC:
                     n = 16 + buf[pos + 9]
                     msgid = buf[pos + 13]
+                    body_end = pos + 14 + buf[pos + 9]
                 else:
                     n = 0
-                    msgid = -1
+                    msgid = body_end = -1
+                extra = crc_ids.get(msgid) if crc_ids is not None else None
                 if (
                     n
                     and pos + n <= end
-                    and (crc_ids is None or msgid not in crc_ids)
-                    and (not salvage or _chain_ok(buf, pos + n, end))
+                    and (
+                        (extra is None and (not salvage or _chain_ok(buf, pos + n, end)))
+                        or (
+                            extra is not None
+                            and mavlink_crc(buf[pos + 9 : body_end], extra)
+                            == buf[body_end] | (buf[body_end + 1] << 8)
+                        )
+                    )
                 ):
                     frames += 1
                     if wanted is None or msgid in wanted:

@@ -1,0 +1,173 @@
+"""Laser range-finder and resolvers, simulated from the true geometry.
+
+Nothing here uses :func:`vorcal_link.model.expected_measurement`: range and line of sight come
+from ECEF positions of the true aircraft and the station, the resolver angles from the true body
+attitude. The tests then show that these, seen through the INS attitude, are what the model's
+h(x) predicts, which ties the simulator to the filter through independent code.
+
+Frames: body x forward, y right, z down; attitude by ZYX Euler angles (yaw, pitch, roll),
+C_b^n = Rz(yaw) Ry(pitch) Rx(roll). Azimuth is about z from x towards y; elevation is positive
+up, so it is negative for a station below the aircraft. The INS platform is the true NED frame
+rotated by exp(-[eps x]): C_b^p = exp(-[eps x]) C_b^n.
+
+The attitude helpers (``euler_to_dcm`` ... ``platform_angles``, ``ins_attitude``) use numpy only,
+so the gateway can take them into the core unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vorcal_link import geometry
+from vorcal_link.config import Scenario
+from vorcal_link.model import Station
+
+# --------------------------------------------------------------------------- attitude (pure)
+
+
+def euler_to_dcm(roll, pitch, yaw) -> np.ndarray:
+    """C_b^n (..., 3, 3) = Rz(yaw) Ry(pitch) Rx(roll): body FRD to NED."""
+    roll, pitch, yaw = np.broadcast_arrays(*(np.asarray(a, float) for a in (roll, pitch, yaw)))
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    C = np.empty(roll.shape + (3, 3))
+    C[..., 0, 0], C[..., 0, 1], C[..., 0, 2] = cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy
+    C[..., 1, 0], C[..., 1, 1], C[..., 1, 2] = cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy
+    C[..., 2, 0], C[..., 2, 1], C[..., 2, 2] = -sp, sr * cp, cr * cp
+    return C
+
+
+def dcm_to_euler(C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Roll, pitch, yaw (rad) of a body-to-level DCM; yaw in [0, 2 pi)."""
+    roll = np.arctan2(C[..., 2, 1], C[..., 2, 2])
+    pitch = -np.arcsin(np.clip(C[..., 2, 0], -1.0, 1.0))
+    yaw = np.mod(np.arctan2(C[..., 1, 0], C[..., 0, 0]), 2 * np.pi)
+    return roll, pitch, yaw
+
+
+def rotation_exp(phi: np.ndarray) -> np.ndarray:
+    """exp([phi x]) (..., 3, 3) by Rodrigues: I + sin(a) [k x] + (1 - cos a) [k x]^2, a = |phi|."""
+    phi = np.asarray(phi, float)
+    a = np.linalg.norm(phi, axis=-1)[..., None, None]
+    K = skew(phi)
+    # sin(a)/a and (1 - cos a)/a^2 with their series near a = 0
+    small = a < 1e-6
+    safe = np.where(small, 1.0, a)
+    s1 = np.where(small, 1 - a**2 / 6, np.sin(safe) / safe)
+    s2 = np.where(small, 0.5 - a**2 / 24, (1 - np.cos(safe)) / safe**2)
+    return np.eye(3) + s1 * K + s2 * (K @ K)
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """[v x] (..., 3, 3), so that skew(v) @ u = v x u."""
+    v = np.asarray(v, float)
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
+    return S
+
+
+def direction(azimuth, elevation) -> np.ndarray:
+    """Unit vector (..., 3) at ``azimuth`` (from x towards y) and ``elevation`` (up = -z)."""
+    azimuth, elevation = np.broadcast_arrays(np.asarray(azimuth, float), np.asarray(elevation, float))
+    ce = np.cos(elevation)
+    return np.stack([ce * np.cos(azimuth), ce * np.sin(azimuth), -np.sin(elevation)], axis=-1)
+
+
+def angles(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Azimuth and elevation (positive up) of direction ``u`` (..., 3) in a z-down frame."""
+    return np.arctan2(u[..., 1], u[..., 0]), np.arctan2(-u[..., 2], np.hypot(u[..., 0], u[..., 1]))
+
+
+def platform_angles(body_az, body_el, ins_roll, ins_pitch, ins_yaw) -> tuple[np.ndarray, np.ndarray]:
+    """Line of sight in the INS-indicated level frame from resolver (body) angles.
+
+    u_p = C_b^p u_b with C_b^p the DCM of the INS Euler angles. Since C_b^p = exp(-[eps x]) C_b^n,
+    u_p = exp(-[eps x]) u_n: the true line of sight seen by the misaligned platform, which is
+    what the error model's h(x) predicts.
+    """
+    u_b = direction(body_az, body_el)
+    u_p = np.einsum("...ij,...j->...i", euler_to_dcm(ins_roll, ins_pitch, ins_yaw), u_b)
+    return angles(u_p)
+
+
+def body_angles(u_ned: np.ndarray, roll, pitch, yaw) -> tuple[np.ndarray, np.ndarray]:
+    """Resolver azimuth/elevation of NED direction ``u_ned`` for a body at (roll, pitch, yaw):
+    u_b = (C_b^n)^T u_n."""
+    C = euler_to_dcm(roll, pitch, yaw)
+    return angles(np.einsum("...ji,...j->...i", C, u_ned))
+
+
+def ins_attitude(true_roll, true_pitch, true_yaw, eps) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """INS-indicated Euler angles for platform misalignment ``eps`` (..., 3):
+    C_b^p = exp(-[eps x]) C_b^n. To first order the indicated yaw is the true yaw - eps_Z."""
+    C = rotation_exp(-np.asarray(eps, float)) @ euler_to_dcm(true_roll, true_pitch, true_yaw)
+    return dcm_to_euler(C)
+
+
+# --------------------------------------------------------------------------- noise
+
+
+def triangular_noise(rng: np.random.Generator, sigma: float, shape) -> np.ndarray:
+    """Sum of two independent U(-a, a), a = sigma sqrt(3/2), so the std is sigma.
+
+    Var U(-a, a) = a^2 / 3, so the sum has variance 2 a^2 / 3 = sigma^2; its density is the
+    triangle on [-2a, 2a] (kurtosis 2.4), the range-finder's time discretisation (paper §6.2 d).
+    """
+    a = sigma * np.sqrt(1.5)
+    return rng.uniform(-a, a, shape) + rng.uniform(-a, a, shape)
+
+
+def range_noise(rng: np.random.Generator, s: Scenario, shape) -> np.ndarray:
+    """Range noise of std ``sensors.range_sigma_m``, shaped by ``sensors.range_noise``."""
+    sigma = s.sensors.range_sigma_m
+    if s.sensors.range_noise == "triangular":
+        return triangular_noise(rng, sigma, shape)
+    if s.sensors.range_noise == "gaussian":
+        return rng.normal(0.0, sigma, shape)
+    raise ValueError(f"unknown range noise {s.sensors.range_noise!r}")
+
+
+# --------------------------------------------------------------------------- sensors
+
+
+def line_of_sight(lat, lon, alt, station: Station) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vector (..., 3) from the aircraft to the station in NED at the aircraft, and the
+    slant range (m), from ECEF positions."""
+    d = station.ecef - geometry.geodetic_to_ecef(lat, lon, alt)
+    rho = np.einsum("...ij,...j->...i", geometry.ecef_to_ned_matrix(lat, lon), d)
+    rng_m = np.linalg.norm(rho, axis=-1)
+    return rho / rng_m[..., None], rng_m
+
+
+def laser_range(
+    s: Scenario, lat, lon, alt, dR: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Slant range the laser reads: true range + Markov bias dR + noise, and outlier flags.
+
+    ``lat, lon, alt`` are the true aircraft position (broadcast against ``dR``, e.g. (M,) with
+    (runs, M)). With probability ``faults.outlier_fraction`` a shot returns from an object near
+    the station and reads ``faults.outlier_short_m`` short.
+    """
+    _, true_range = line_of_sight(lat, lon, alt, Station.from_scenario(s))
+    shape = np.broadcast_shapes(true_range.shape, np.shape(dR))
+    z = true_range + dR + range_noise(rng, s, shape)
+    outlier = rng.random(shape) < s.faults.outlier_fraction
+    return z - s.faults.outlier_short_m * outlier, outlier
+
+
+def resolver_angles(
+    s: Scenario, lat, lon, alt, heading, roll, rng: np.random.Generator, shape=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Body-frame azimuth and elevation of the station from the true position and attitude
+    (pitch 0), plus N(0, sigma) on each and ``sensors.azimuth_bias_rad`` on azimuth.
+    ``shape`` (default the position's) lets the noise take a leading run axis."""
+    u, _ = line_of_sight(lat, lon, alt, Station.from_scenario(s))
+    az, el = body_angles(u, roll, 0.0, heading)
+    shape = az.shape if shape is None else shape
+    sn = s.sensors
+    az = az + sn.azimuth_bias_rad + rng.normal(0.0, sn.azimuth_sigma_rad, shape)
+    el = el + rng.normal(0.0, sn.elevation_sigma_rad, shape)
+    return np.arctan2(np.sin(az), np.cos(az)), el

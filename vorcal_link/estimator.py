@@ -1,0 +1,159 @@
+"""The running error-state filter: one design, any number of runs along a leading axis.
+
+The live gateway runs it with one run; the Monte Carlo with a thousand, on the same code. The
+model step (Phi, Qd) does not depend on the run, so it is composed once and applied to every
+run only when a measurement arrives or the state is read:
+
+    Phi_acc <- Phi Phi_acc,  Q_acc <- Phi Q_acc Phi^T + Qd
+
+The estimate is fed forward, not back: x_hat is the current estimate of the INS errors and the
+corrected position is the INS position less x_hat (the INS itself is not reset).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kalman, model
+from .config import Scenario
+from .filters import FilterDesign, filter_indices, gain_mask, measurement_model, process_model
+
+
+@dataclass
+class FilterStats:
+    updates: int = 0
+    gated: np.ndarray = field(default_factory=lambda: np.zeros(3, int))  # per component, summed over runs
+    last_innovation: np.ndarray | None = None  # (runs, 3)
+    last_nis: np.ndarray | None = None  # (runs,) normalised innovation squared, accepted components
+
+
+class ErrorStateFilter:
+    """Extended Kalman filter on the model's error states for one :class:`FilterDesign`."""
+
+    def __init__(self, s: Scenario, design: FilterDesign, runs: int = 1, iterations: int = 2):
+        self.s, self.design, self.runs = s, design, runs
+        self.index = filter_indices(s, design)
+        self.n = len(self.index)
+        P0 = model.initial_covariance(s)[np.ix_(self.index, self.index)]
+        self.x = np.zeros((runs, self.n))
+        self.P = np.broadcast_to(P0, (runs, self.n, self.n)).copy()
+        self.mask = gain_mask(s, design)
+        self.threshold = kalman.gate_threshold(s.filter.gate_probability)
+        self.iterations = iterations
+        self.station = model.Station.from_scenario(s)
+        self.stats = FilterStats()
+        self.gated_per_run = np.zeros((runs, 3), int)
+        self._Phi = np.eye(self.n)
+        self._Q = np.zeros((self.n, self.n))
+        self._mark_Phi = np.eye(self.n)  # transition since the last mark(), for smoothing
+        self._mark_Q = np.zeros((self.n, self.n))
+
+    @property
+    def name(self) -> str:
+        return self.design.name
+
+    # ---------------------------------------------------------------- propagation
+
+    def propagate(self, lat: float, v_n: float, v_e: float, f_n: float, f_e: float, dt: float) -> None:
+        """Advance by ``dt`` with A built from the INS-indicated kinematics (shared by all runs)."""
+        if dt <= 0:
+            return
+        if self.s.filter.constant_transition:
+            lat, v_n, v_e, f_n, f_e = lat, 0.0, 0.0, 0.0, 0.0
+        A = model.system_matrix(lat, v_n, v_e, f_n, f_e, self.s, self.s.filter.model)
+        Phi, Qd = process_model(self.s, self.design, A, dt)
+        self.propagate_with(Phi, Qd)
+
+    def propagate_with(self, Phi: np.ndarray, Qd: np.ndarray) -> None:
+        """Compose a precomputed step into the pending transition."""
+        self._Phi = Phi @ self._Phi
+        self._Q = Phi @ self._Q @ Phi.T + Qd
+        self._mark_Phi = Phi @ self._mark_Phi
+        self._mark_Q = Phi @ self._mark_Q @ Phi.T + Qd
+
+    def mark(self) -> tuple[np.ndarray, np.ndarray]:
+        """Transition (Phi, Qd) since the previous mark; a smoother needs one per stored step."""
+        out = self._mark_Phi, self._mark_Q
+        self._mark_Phi, self._mark_Q = np.eye(self.n), np.zeros((self.n, self.n))
+        return out
+
+    def flush(self) -> None:
+        """Apply the pending transition to every run."""
+        if np.array_equal(self._Phi, np.eye(self.n)) and not self._Q.any():
+            return
+        self.x, self.P = kalman.predict(self.x, self.P, self._Phi, self._Q)
+        self._Phi = np.eye(self.n)
+        self._Q = np.zeros((self.n, self.n))
+
+    # ---------------------------------------------------------------- state in model terms
+
+    def full_state(self) -> np.ndarray:
+        """Current estimate as a 20-vector per run (zeros for states the filter drops)."""
+        self.flush()
+        x = np.zeros((self.runs, model.N))
+        x[:, self.index] = self.x
+        return x
+
+    def position_covariance(self) -> np.ndarray:
+        """(runs, 2, 2) covariance of (dr_N, dr_E)."""
+        self.flush()
+        return self.P[:, :2, :2]
+
+    def corrected_position(self, lat, lon, alt):
+        """INS position (baro height) less the estimated errors."""
+        return model.corrected_position(self.full_state(), lat, lon, alt)
+
+    # ---------------------------------------------------------------- measurement update
+
+    def update(self, z: np.ndarray, lat, lon, alt, available: np.ndarray | None = None) -> np.ndarray:
+        """Fuse range, LOS azimuth and LOS elevation ``z`` (runs, 3) taken at INS-indicated
+        position ``lat, lon, alt`` (runs,). Iterated EKF: the first update can start kilometres
+        off (Table 3 gives 3 km), where the range is not linear in the position error, so the
+        measurement is relinearised about the updated estimate. Gating is decided once, on the
+        prior. ``available`` (runs, 3) marks components that were measured at all. Returns the
+        accepted mask (runs, 3).
+        """
+        self.flush()
+        z = np.asarray(z, float).reshape(self.runs, 3)
+        lat, lon, alt = (np.broadcast_to(np.asarray(a, float), (self.runs,)) for a in (lat, lon, alt))
+        x_prior, P_prior = self.x, self.P
+        x_i = x_prior
+        accept = None
+        for it in range(self.iterations + 1):
+            x_full = np.zeros((self.runs, model.N))
+            x_full[:, self.index] = x_i
+            z_hat = model.expected_measurement(x_full, lat, lon, alt, self.station)
+            # D at the corrected position: the Jacobian of h about the current estimate
+            clat, clon, calt = model.corrected_position(x_full, lat, lon, alt)
+            D_full = model.measurement_matrix(clat, clon, calt, self.station)
+            D, R = measurement_model(self.s, self.design, D_full)
+            y = model.measurement_residual(z, z_hat) + np.einsum("rij,rj->ri", D, x_i - x_prior)
+            if it == 0:
+                K, S = kalman.gain(P_prior, D, R)
+                d2 = y**2 / np.diagonal(S, axis1=-2, axis2=-1)
+                accept = d2 <= self.threshold
+                if available is not None:
+                    accept &= available
+                    y = np.where(available, y, 0.0)
+                innovation, nis = y, np.where(accept, d2, 0.0)
+            Dm, ym = D * accept[..., None], y * accept
+            K, _ = kalman.gain(P_prior, Dm, R)
+            if self.mask is not None:
+                K = K * self.mask[self.index][:, None]
+            x_i = x_prior + np.einsum("rij,rj->ri", K, ym)
+        self.x = x_i
+        self.P = kalman.joseph(P_prior, K, Dm, R)
+        rejected = ~accept if available is None else available & ~accept
+        self.gated_per_run += rejected
+        self.stats.updates += 1
+        self.stats.gated += rejected.sum(axis=0)
+        self.stats.last_innovation = innovation
+        self.stats.last_nis = nis.sum(axis=-1)
+        return accept
+
+    def is_positive_definite(self) -> np.ndarray:
+        """(runs,) False where the covariance has lost positive definiteness (divergence)."""
+        self.flush()
+        return np.all(np.linalg.eigvalsh(self.P) > 0, axis=-1) & np.all(np.isfinite(self.P), axis=(-2, -1))

@@ -1,0 +1,511 @@
+"""Messages -> time-aligned measurements -> filter bank -> VOR error profile.
+
+The same code runs live (messages from a socket) and offline (messages from a log): a source
+only has to hand decoded MAVLink messages to :meth:`Pipeline.feed` in arrival order. Everything
+uses the aircraft's own clock (``time_boot_ms`` / ``time_usec``), never the wall clock.
+
+Per message type:
+
+* GLOBAL_POSITION_INT (INS position and velocity) and ATTITUDE (INS attitude) fill the INS
+  buffer; ALTITUDE gives the barometric height. Acceleration for A(t) is the derivative of the
+  INS velocity over +-0.5 s (no position message carries it; a cm/s velocity quantisation gives
+  0.02 m/s^2, which A multiplies by milliradians).
+* VORCAL_LASER_RANGE and VORCAL_LOS_ANGLES with the same ``time_usec`` form one measurement.
+  It waits until the INS buffer covers its timestamp, then the INS solution is interpolated to
+  that instant, the body-frame angles are rotated into the platform frame with the INS attitude,
+  and every filter propagates to the instant and updates.
+* VORCAL_VOR_RADIAL: each filter's corrected position at the sample's instant gives the
+  reference bearing; the radial minus the reference is one profile point.
+* SIM_STATE (simulator truth, if present) lets the pipeline report the true position error and
+  NEES; a real aircraft does not send it.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import attitude, calibration, geometry, model
+from .analysis import cal_sigma_deg
+from .config import Scenario
+from .estimator import ErrorStateFilter
+from .filters import DESIGNS, FilterDesign
+
+INS_WINDOW_S = 120.0
+PAIR_WAIT_S = 1.0
+OUTAGE_FACTOR = 2.5
+
+
+def _interp(ts: deque, vs: deque, t: float) -> Any:
+    """Linear interpolation in a time-sorted buffer (vs may hold arrays)."""
+    i = bisect.bisect_left(ts, t)
+    if i <= 0:
+        return vs[0]
+    if i >= len(ts):
+        return vs[-1]
+    t0, t1 = ts[i - 1], ts[i]
+    w = 0.0 if t1 == t0 else (t - t0) / (t1 - t0)
+    return vs[i - 1] + w * (vs[i] - vs[i - 1])
+
+
+class InsBuffer:
+    """The last two minutes of INS position/velocity, attitude and baro height."""
+
+    def __init__(self) -> None:
+        self.pos_t: deque[float] = deque()
+        self.pos: deque[np.ndarray] = deque()  # lat, lon (rad), v_n, v_e
+        self.att_t: deque[float] = deque()
+        self.att: deque[np.ndarray] = deque()  # roll, pitch, unwrapped yaw
+        self.baro_t: deque[float] = deque()
+        self.baro: deque[float] = deque()
+        self.gps_alt: float | None = None
+
+    @staticmethod
+    def _push(ts: deque, vs: deque, t: float, v: Any) -> None:
+        if ts and t <= ts[-1]:
+            return
+        ts.append(t)
+        vs.append(v)
+        while ts and ts[0] < t - INS_WINDOW_S:
+            ts.popleft()
+            vs.popleft()
+
+    def add_position(self, t: float, lat: float, lon: float, alt: float, v_n: float, v_e: float) -> None:
+        self._push(self.pos_t, self.pos, t, np.array([lat, lon, v_n, v_e]))
+        self.gps_alt = alt
+
+    def add_attitude(self, t: float, roll: float, pitch: float, yaw: float) -> None:
+        if self.att:
+            yaw = self.att[-1][2] + math.remainder(yaw - self.att[-1][2], 2 * math.pi)
+        self._push(self.att_t, self.att, t, np.array([roll, pitch, yaw]))
+
+    def add_baro(self, t: float, alt: float) -> None:
+        self._push(self.baro_t, self.baro, t, alt)
+
+    def covered_until(self) -> float:
+        """Latest instant for which position and attitude are both known."""
+        if not self.pos_t or not self.att_t:
+            return -math.inf
+        return min(self.pos_t[-1], self.att_t[-1])
+
+    def position_at(self, t: float) -> tuple[float, float, float, float, float]:
+        lat, lon, v_n, v_e = _interp(self.pos_t, self.pos, t)
+        return lat, lon, self.altitude_at(t), v_n, v_e
+
+    def altitude_at(self, t: float) -> float:
+        if self.baro_t:
+            return float(_interp(self.baro_t, self.baro, t))
+        return float(self.gps_alt or 0.0)
+
+    def acceleration_at(self, t: float) -> tuple[float, float]:
+        a = _interp(self.pos_t, self.pos, t + 0.5)
+        b = _interp(self.pos_t, self.pos, t - 0.5)
+        span = min(t + 0.5, self.pos_t[-1]) - max(t - 0.5, self.pos_t[0])
+        if span <= 0:
+            return 0.0, 0.0
+        return (a[2] - b[2]) / span, (a[3] - b[3]) / span
+
+    def attitude_at(self, t: float) -> np.ndarray:
+        return _interp(self.att_t, self.att, t)
+
+
+@dataclass
+class FilterStatus:
+    t: float
+    filter: str
+    sigma_cal_deg: float
+    sigma_north_m: float
+    sigma_east_m: float
+    nis: float
+    nees: float | None
+    gated: int
+    updates: int
+    diverged: bool
+    innovation: list[float]
+    true_error_m: float | None = None
+
+    def event(self) -> dict:
+        return {"type": "filter_status", **self.__dict__}
+
+
+@dataclass
+class ProfilePoint:
+    t: float
+    filter: str
+    bearing_deg: float
+    error_deg: float
+    sigma_deg: float
+    bin: int
+    count: int
+    true_error_deg: float | None = None
+
+    def event(self) -> dict:
+        return {"type": "profile_point", **self.__dict__}
+
+
+@dataclass
+class Notice:
+    t: float
+    level: str
+    text: str
+
+    def event(self) -> dict:
+        return {"type": "notice", **self.__dict__}
+
+
+@dataclass
+class VorSample:
+    t: float
+    radial_deg: float
+    lat: float
+    lon: float
+    alt: float
+    v_n: float
+    v_e: float
+
+
+@dataclass
+class Track:
+    """Per-filter state the pipeline keeps: the profile and, offline, the history to smooth."""
+
+    filt: ErrorStateFilter
+    profile: calibration.Profile
+    status: FilterStatus | None = None
+    nis_window: deque = field(default_factory=lambda: deque(maxlen=10))
+    history: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
+    true_profile_errors: list[float] = field(default_factory=list)
+    diverged_noted: bool = False
+
+
+class Pipeline:
+    """Feed decoded MAVLink messages in; read events, profiles and status out."""
+
+    def __init__(self, s: Scenario, designs: list[FilterDesign] | None = None, keep_history: bool = False,
+                 truth_profile: Any = None):
+        self.s = s
+        self.station = model.Station.from_scenario(s)
+        self.ins = InsBuffer()
+        self.tracks = {d.name: Track(ErrorStateFilter(s, d), calibration.Profile(s.calibration.bin_deg))
+                       for d in (designs or list(DESIGNS.values()))}
+        self.keep_history = keep_history
+        self.truth_profile = truth_profile  # callable(bearing_rad) -> deg, known only in simulation
+        self.t_filter: float | None = None
+        self.pending: dict[int, dict[str, Any]] = {}
+        self.vor_queue: deque[tuple[float, float]] = deque()
+        self.vor_samples: list[VorSample] = []
+        self.events: list[dict] = []
+        self.truth: deque[tuple[float, float, float]] = deque(maxlen=600)
+        self.last_measurement_t: float | None = None
+        self.in_outage = False
+        self.bearing_sweep_deg = 0.0
+        self._last_bearing: float | None = None
+        self.current_bearing_deg: float | None = None
+        self.current_range_m: float | None = None
+        self.corrected_ne: tuple[float, float] | None = None
+        self.t_first: float | None = None
+        self.t_last: float = 0.0
+        self.message_count = 0
+
+    # ------------------------------------------------------------------ input
+
+    def feed(self, msg: Any) -> list[dict]:
+        """Take one decoded message; return the events it produced (also kept in ``events``)."""
+        self.message_count += 1
+        kind = msg.get_type()
+        handler = _HANDLERS.get(kind)
+        if handler is None:
+            return []
+        before = len(self.events)
+        handler(self, msg)
+        self._advance()
+        return self.events[before:]
+
+    def drain_events(self) -> list[dict]:
+        out, self.events = self.events, []
+        return out
+
+    def _on_position(self, m: Any) -> None:
+        t = m.time_boot_ms / 1e3
+        self.ins.add_position(t, math.radians(m.lat * 1e-7), math.radians(m.lon * 1e-7), m.alt / 1e3,
+                              m.vx / 100.0, m.vy / 100.0)
+        self._clock(t)
+
+    def _on_attitude(self, m: Any) -> None:
+        self.ins.add_attitude(m.time_boot_ms / 1e3, m.roll, m.pitch, m.yaw)
+
+    def _on_altitude(self, m: Any) -> None:
+        self.ins.add_baro(m.time_usec / 1e6, m.altitude_amsl)
+
+    def _on_laser(self, m: Any) -> None:
+        if m.flags & 1:  # VALID
+            self.pending.setdefault(m.time_usec, {})["range"] = float(m.range_m)
+
+    def _on_angles(self, m: Any) -> None:
+        if m.flags & 1:
+            p = self.pending.setdefault(m.time_usec, {})
+            p["az"], p["el"] = float(m.azimuth_rad), float(m.elevation_rad)
+
+    def _on_vor(self, m: Any) -> None:
+        if m.flags & 1:
+            self.vor_queue.append((m.time_usec / 1e6, float(m.radial_deg) % 360.0))
+
+    def _on_sim_state(self, m: Any) -> None:
+        lat = m.lat_int * 1e-7 if getattr(m, "lat_int", 0) else m.lat
+        lon = m.lon_int * 1e-7 if getattr(m, "lon_int", 0) else m.lon
+        # SIM_STATE has no timestamp; it is sent right after the INS position it belongs to
+        if self.ins.pos_t:
+            self.truth.append((self.ins.pos_t[-1], math.radians(lat), math.radians(lon)))
+
+    def _clock(self, t: float) -> None:
+        if self.t_first is None:
+            self.t_first = t
+        self.t_last = t
+
+    # ------------------------------------------------------------------ processing in time order
+
+    def _advance(self) -> None:
+        """Process everything the INS buffer now covers, strictly in time order."""
+        until = self.ins.covered_until()
+        if not math.isfinite(until):
+            return
+        if self.t_filter is None:
+            self.t_filter = self.ins.pos_t[0]
+        step = self.s.filter.step_s
+        while True:
+            t_meas = self._next_measurement(until)
+            t_vor = self.vor_queue[0][0] if self.vor_queue else math.inf
+            t_step = (math.floor(self.t_filter / step + 1e-9) + 1) * step
+            t_next = min(t_meas[0] if t_meas else math.inf, t_vor, t_step)
+            if t_next > until:
+                break
+            if t_vor == t_next:
+                self._process_vor(*self.vor_queue.popleft())
+            elif t_meas and t_meas[0] == t_next:
+                self._propagate_to(t_next)
+                self._process_measurement(*t_meas)
+            else:
+                self._propagate_to(t_step)
+        self._check_outage(until)
+
+    def _next_measurement(self, until: float):
+        """Earliest complete (or overdue) laser measurement the INS covers."""
+        if not self.pending:
+            return None
+        key = min(self.pending)
+        t = key / 1e6
+        p = self.pending[key]
+        complete = {"range", "az"} <= p.keys()
+        if t <= until and (complete or until >= t + PAIR_WAIT_S):
+            del self.pending[key]
+            if self.t_filter is not None and t < self.t_filter:
+                return None  # older than the filter: too late to use
+            return t, p
+        return None
+
+    def _propagate_to(self, t: float) -> None:
+        dt = t - self.t_filter
+        if dt <= 0:
+            return
+        lat, _, _, v_n, v_e = self.ins.position_at(self.t_filter)
+        a_n, a_e = self.ins.acceleration_at(self.t_filter)
+        f_n, f_e = model.specific_force(lat, v_n, v_e, a_n, a_e, self.s)
+        for tr in self.tracks.values():
+            tr.filt.propagate(lat, v_n, v_e, f_n, f_e, dt)
+        self.t_filter = t
+        if self.keep_history and abs(t / self.s.filter.step_s - round(t / self.s.filter.step_s)) < 1e-9:
+            self._record()
+
+    def _record(self) -> None:
+        for tr in self.tracks.values():
+            self._record_one(tr, self.t_filter)
+
+    @staticmethod
+    def _record_one(tr: Track, t: float) -> None:
+        f = tr.filt
+        Phi, Q = f.mark()
+        f.flush()
+        tr.history.append((t, Phi, Q, f.x[0].copy(), f.P[0].copy()))
+
+    def _process_measurement(self, t: float, p: dict[str, float]) -> None:
+        lat, lon, alt, _, _ = self.ins.position_at(t)
+        roll, pitch, yaw = self.ins.attitude_at(t)
+        z = np.full(3, np.nan)
+        if "range" in p:
+            z[0] = p["range"]
+        if "az" in p:
+            z[1], z[2] = attitude.platform_angles(p["az"], p["el"], roll, pitch, yaw)
+        available = np.isfinite(z)
+        self.last_measurement_t = t
+        if self.in_outage:
+            self.in_outage = False
+            self._notice(t, "info", "laser measurements back after an outage")
+        true_pos = self._truth_at(t)
+        for tr in self.tracks.values():
+            f = tr.filt
+            f.flush()
+            accept = f.update(np.where(available, z, 0.0)[None], lat, lon, alt, available=available[None])
+            if self.keep_history:
+                self._record_one(tr, t)
+            rejected = available & ~accept[0]
+            if rejected.any():
+                names = ", ".join(n for n, r in zip(model.MEASUREMENTS, rejected, strict=True) if r)
+                self._notice(t, "warning", f"{f.name}-state filter gated an outlier ({names})")
+            tr.nis_window.append((f.stats.last_nis[0], int(accept[0].sum())))
+            self._status(tr, t, lat, lon, alt, true_pos)
+
+    def _status(self, tr: Track, t: float, lat, lon, alt, true_pos) -> None:
+        f = tr.filt
+        P = f.P[0]
+        clat, clon, _ = f.corrected_position(lat, lon, alt)
+        bearing, rng = geometry.bearing_and_distance(self.station.lat, self.station.lon, self.station.alt,
+                                                     clat[0], clon[0], alt)
+        nis_sum = sum(n for n, _ in tr.nis_window)
+        dof = sum(d for _, d in tr.nis_window)
+        nees = true_err = None
+        if true_pos is not None:
+            m, n = geometry.radii(lat)
+            e = np.array([(clat[0] - true_pos[0]) * (m + alt), (clon[0] - true_pos[1]) * (n + alt) * math.cos(lat)])
+            true_err = float(np.hypot(*e))
+            nees = float(e @ np.linalg.solve(P[:2, :2], e))
+        diverged = not bool(f.is_positive_definite()[0]) or (dof >= 15 and nis_sum / dof > 3.0)
+        tr.status = FilterStatus(
+            t=t, filter=f.name, sigma_cal_deg=float(cal_sigma_deg(P[:2, :2], bearing, rng)),
+            sigma_north_m=float(math.sqrt(max(P[0, 0], 0))), sigma_east_m=float(math.sqrt(max(P[1, 1], 0))),
+            nis=float(nis_sum / dof) if dof else float("nan"), nees=nees, gated=int(f.stats.gated.sum()),
+            updates=f.stats.updates, diverged=diverged,
+            innovation=[float(v) for v in f.stats.last_innovation[0]], true_error_m=true_err,
+        )
+        self.events.append(tr.status.event())
+        if diverged and not tr.diverged_noted:
+            tr.diverged_noted = True
+            self._notice(t, "error", f"{f.name}-state filter looks divergent (covariance not positive "
+                                     f"definite or innovations {nis_sum / max(dof, 1):.1f}x too large)")
+
+    def _process_vor(self, t: float, radial: float) -> None:
+        lat, lon, alt, v_n, v_e = self.ins.position_at(t)
+        if self.keep_history:
+            self.vor_samples.append(VorSample(t, radial, lat, lon, alt, v_n, v_e))
+        dt = max(t - self.t_filter, 0.0)
+        for tr in self.tracks.values():
+            x = tr.filt.full_state()[0]
+            P = tr.filt.P[0]
+            point = self._profile_point(tr, t, radial, lat, lon, alt, x, P, dt)
+            if point is not None:
+                self.events.append(point.event())
+        self._track_progress(lat, lon, alt, next(iter(self.tracks.values())))
+
+    def _profile_point(self, tr: Track, t, radial, lat, lon, alt, x, P, dt) -> ProfilePoint | None:
+        """One profile point from a VOR sample and a filter estimate ``x``, ``P`` at the last
+        filter instant, carried ``dt`` seconds forward (position error grows by dv dt)."""
+        x = x.copy()
+        x[0:2] += x[2:4] * dt if len(x) == model.N else 0.0
+        F = np.eye(2, P.shape[0])
+        F[:, 2:4] = np.eye(2) * dt
+        P_rr = F @ P @ F.T
+        clat, clon, _ = model.corrected_position(x, lat, lon, alt)
+        bearing, rng = geometry.bearing_and_distance(self.station.lat, self.station.lon, self.station.alt,
+                                                     clat, clon, alt)
+        sigma = float(cal_sigma_deg(P_rr, bearing, rng))
+        err = float(calibration.vor_error_deg(radial, bearing, self.s.station.declination_deg))
+        b_deg = float(np.degrees(bearing))
+        idx = int(tr.profile.add(b_deg, err, sigma)[0])
+        true_err = None
+        if self.truth_profile is not None:
+            true_err = float(err - self.truth_profile(bearing))
+            tr.true_profile_errors.append(true_err)
+        return ProfilePoint(t, tr.filt.name, b_deg, err, sigma, idx, int(tr.profile.count[idx]), true_err)
+
+    def _track_progress(self, lat, lon, alt, tr: Track) -> None:
+        x = tr.filt.full_state()[0]
+        clat, clon, _ = model.corrected_position(x, lat, lon, alt)
+        b, r = geometry.bearing_and_distance(self.station.lat, self.station.lon, self.station.alt, clat, clon, alt)
+        b = float(np.degrees(b))
+        if self._last_bearing is not None:
+            self.bearing_sweep_deg += abs(calibration.wrap_deg(b - self._last_bearing))
+        self._last_bearing = b
+        self.current_bearing_deg, self.current_range_m = b, float(r)
+        ned = geometry.ned_offset(self.station.lat, self.station.lon, self.station.alt, clat, clon, alt)
+        self.corrected_ne = (float(ned[0]), float(ned[1]))
+
+    def _check_outage(self, until: float) -> None:
+        if self.last_measurement_t is None or self.in_outage:
+            return
+        if until - self.last_measurement_t > OUTAGE_FACTOR * self.s.sensors.measurement_interval_s:
+            self.in_outage = True
+            self._notice(until, "warning", f"no laser measurement for {until - self.last_measurement_t:.0f} s (outage)")
+
+    def _truth_at(self, t: float):
+        if not self.truth:
+            return None
+        ts = [a for a, _, _ in self.truth]
+        i = min(range(len(ts)), key=lambda k: abs(ts[k] - t))
+        if abs(ts[i] - t) > 0.2:
+            return None
+        return self.truth[i][1], self.truth[i][2]
+
+    def _notice(self, t: float, level: str, text: str) -> None:
+        self.events.append(Notice(t, level, text).event())
+
+    # ------------------------------------------------------------------ output
+
+    @property
+    def circuits(self) -> float:
+        return self.bearing_sweep_deg / 360.0
+
+    @property
+    def elapsed_s(self) -> float:
+        return 0.0 if self.t_first is None else self.t_last - self.t_first
+
+    def profile_tables(self) -> dict[str, dict[str, np.ndarray]]:
+        return {name: tr.profile.table() for name, tr in self.tracks.items()}
+
+    def smoothed_profiles(self) -> dict[str, dict[str, np.ndarray]]:
+        """Fixed-interval (RTS) smoothing of each filter's history, then the profile again from
+        the smoothed positions. Needs ``keep_history``."""
+        from filterpy.kalman import rts_smoother
+
+        out = {}
+        for name, tr in self.tracks.items():
+            if len(tr.history) < 2:
+                out[name] = tr.profile.table()
+                continue
+            ts = np.array([h[0] for h in tr.history])
+            Fs = np.array([h[1] for h in tr.history])
+            Qs = np.array([h[2] for h in tr.history])
+            Xs = np.array([h[3] for h in tr.history])
+            Ps = np.array([h[4] for h in tr.history])
+            # filterpy's smoother reads F[k+1], Q[k+1] as the step from k to k+1
+            xs, Pss, _, _ = rts_smoother(Xs, Ps, Fs, Qs)
+            prof = calibration.Profile(self.s.calibration.bin_deg)
+            shadow = Track(tr.filt, prof)
+            for v in self.vor_samples:
+                k = max(int(np.searchsorted(ts, v.t, side="right")) - 1, 0)
+                x = np.zeros(model.N)
+                x[tr.filt.index] = xs[k]
+                P = Pss[k]
+                self._profile_point_smoothed(shadow, v, x, P, v.t - ts[k])
+            out[name] = prof.table()
+        return out
+
+    def _profile_point_smoothed(self, shadow: Track, v: VorSample, x, P, dt) -> None:
+        saved, self.truth_profile = self.truth_profile, None
+        try:
+            self._profile_point(shadow, v.t, v.radial_deg, v.lat, v.lon, v.alt, x, P, dt)
+        finally:
+            self.truth_profile = saved
+
+
+_HANDLERS = {
+    "GLOBAL_POSITION_INT": Pipeline._on_position,
+    "ATTITUDE": Pipeline._on_attitude,
+    "ALTITUDE": Pipeline._on_altitude,
+    "VORCAL_LASER_RANGE": Pipeline._on_laser,
+    "VORCAL_LOS_ANGLES": Pipeline._on_angles,
+    "VORCAL_VOR_RADIAL": Pipeline._on_vor,
+    "SIM_STATE": Pipeline._on_sim_state,
+}
