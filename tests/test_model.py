@@ -50,7 +50,7 @@ def test_expected_measurement_is_range_and_line_of_sight_at_zero_error():
 def test_measurement_matrix_equals_central_differences_of_h():
     lat, lon, alt = random_geometries(40)
     D = model.measurement_matrix(lat, lon, alt, STATION)
-    steps = np.array([1.0, 1.0, 1, 1, 1e-5, 1e-5, 1e-5] + [1.0] * 10 + [1.0, 1.0, 1.0])
+    steps = np.array([0.1, 0.1, 1, 1, 1e-5, 1e-5, 1e-5] + [1.0] * 10 + [0.1, 0.1, 0.1])
     fd = np.zeros_like(D)
     for j in range(model.N):
         dx = np.zeros((len(lat), model.N))

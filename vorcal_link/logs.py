@@ -43,6 +43,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Generic, NamedTuple, TypeVar
 
+from .errors import VorcalError
+
 log = logging.getLogger(__name__)
 
 __all__ = [
@@ -73,7 +75,7 @@ _MAGIC_RE = re.compile(rb"[\xfd\xfe]")
 MAVLINK_TOPIC_PREFIX = "/mavlink/"
 
 
-class LogError(Exception):
+class LogError(VorcalError):
     """A log file is missing, of unknown type, truncated or corrupt; the message is one line."""
 
 
@@ -984,10 +986,9 @@ def _mcap_messages(
                 raise _mcap_error(path, exc) from exc
             if summary is not None and summary.chunk_indexes:
                 idx = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-                low: int | None = None
+                low = idx[-1].message_start_time
                 for ci in reversed(idx):
-                    low = ci.message_start_time if low is None else min(low,
-                                                                        ci.message_start_time)
+                    low = min(low, ci.message_start_time)
                     watermarks[ci.chunk_start_offset] = low
             f.seek(0)
 
@@ -1013,8 +1014,6 @@ def _mcap_messages(
                         counter += 1
                 elif isinstance(r, Channel):
                     topics[r.id] = r.topic
-                elif isinstance(r, Schema):
-                    pass
 
         while not done:
             pos = f.tell()
@@ -1043,7 +1042,7 @@ def _mcap_messages(
                 why = (
                     "file ends without a footer (recorder killed?)"
                     if pos >= end
-                    else f"{type(exc).__name__}: {exc}".strip().rstrip(":")
+                    else f"{type(exc).__name__}: {exc}".replace("\n", " ").strip().rstrip(":")
                 )
                 msg = f"{path}: corrupt or truncated mcap at offset {pos}: {why}"
                 if stats.first_error is None:

@@ -1,0 +1,72 @@
+"""Linear truth: INS error-state sample paths from the error model itself, as the paper's DARE.
+
+    x_0 ~ N(0, P0),   x_{k+1} = Phi_k x_k + w_k,   w_k ~ N(0, Qd_k)
+
+with Phi_k, Qd_k from :func:`vorcal_link.filters.full_series` for ``truth.model``. Qd_k is only
+semi-definite (the INS states get noise only through the Markov states) and its entries span
+twenty orders of magnitude (gyro drift vs. baro noise), so a plain Cholesky fails and a plain
+eigen-decomposition loses the small states in round-off. :func:`psd_sqrt` therefore scales Qd
+to unit diagonal first, takes the eigen-decomposition of that correlation matrix, clips the
+tiny negative eigenvalues to zero and scales back: L L^T = Qd, no jitter added.
+
+Also here: the map from an error state to the INS-indicated position, the exact inverse of
+:func:`vorcal_link.model.corrected_position`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vorcal_link import geometry, model
+from vorcal_link.config import Scenario
+from vorcal_link.filters import full_series
+from vorcal_link.trajectory import Trajectory
+
+
+def psd_sqrt(Q: np.ndarray) -> np.ndarray:
+    """L (..., n, n) with L L^T = Q for symmetric positive semi-definite Q (..., n, n).
+
+    Q = S C S with S = diag(sqrt(diag Q)); C = V diag(lam) V^T; L = S V diag(sqrt(max(lam, 0))).
+    """
+    d = np.sqrt(np.clip(np.diagonal(Q, axis1=-2, axis2=-1), 0.0, None))
+    scale = np.where(d > 0, d, 1.0)
+    C = Q / (scale[..., :, None] * scale[..., None, :])
+    lam, V = np.linalg.eigh(C)
+    return scale[..., :, None] * V * np.sqrt(np.clip(lam, 0.0, None))[..., None, :]
+
+
+def sample_linear_errors(
+    s: Scenario, traj: Trajectory, runs: int, rng: np.random.Generator, which: str | None = None
+) -> np.ndarray:
+    """Error-state sample paths x (runs, K+1, 20) along ``traj`` from the linear model
+    (``which`` defaults to ``truth.model``). Vectorised over runs; one loop over time."""
+    series = full_series(s, traj, which or s.truth.model)
+    K = len(traj) - 1
+    L = psd_sqrt(series.Qd)  # (K, 20, 20)
+    x = np.empty((runs, K + 1, model.N))
+    x[:, 0] = rng.standard_normal((runs, model.N)) @ psd_sqrt(series.P0).T
+    w = rng.standard_normal((K, runs, model.N))
+    for k in range(K):
+        x[:, k + 1] = x[:, k] @ series.Phi[k].T + w[k] @ L[k].T
+    return x
+
+
+def indicated_position(x: np.ndarray, lat, lon, alt, iterations: int = 4) -> tuple[np.ndarray, ...]:
+    """INS-indicated latitude, longitude and baro altitude for error state ``x`` (..., 20) at
+    true position (lat, lon, alt).
+
+    The model scales the metric errors with the *indicated* latitude and height
+    (lat_true = lat_ins - dr_N / (M(lat_ins) + h_ins), etc.), so the forward map is its
+    fixed point: h_ins = h + dh1 + dh2, lat_ins = lat + dr_N / (M(lat_ins) + h_ins) (a contraction
+    by ~1e-6 per iteration), lon_ins = lon + dr_E / ((N(lat_ins) + h_ins) cos lat_ins).
+    """
+    x = np.asarray(x, float)
+    ix = model.IDX
+    alt_i = alt + x[..., ix["dh1"]] + x[..., ix["dh2"]]
+    lat_i = lat + 0.0 * alt_i
+    for _ in range(iterations):
+        m, _ = geometry.radii(lat_i)
+        lat_i = lat + x[..., ix["dr_N"]] / (m + alt_i)
+    _, n = geometry.radii(lat_i)
+    lon_i = lon + x[..., ix["dr_E"]] / ((n + alt_i) * np.cos(lat_i))
+    return lat_i, lon_i, alt_i

@@ -1,0 +1,331 @@
+"""The gateway: a source of MAVLink (socket or log) through the pipeline to its outputs.
+
+Library first: ``vorcal live``, ``vorcal process``, ``vorcal tui`` and ``vorcal demo`` all drive
+a :class:`Gateway`. It owns the thread that reads and processes messages; a dashboard only
+calls :meth:`Gateway.snapshot`, which copies the state under a lock, so the data rate and the
+redraw rate are independent and nothing is dropped.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import dialect, link, logs
+from .config import Scenario
+from .filters import FilterDesign
+from .pipeline import FilterStatus, Pipeline
+
+# what the pipeline reads; everything else is only recorded and forwarded
+PIPELINE_TYPES = ("GLOBAL_POSITION_INT", "ATTITUDE", "ALTITUDE", "VORCAL_LASER_RANGE", "VORCAL_LOS_ANGLES",
+                  "VORCAL_VOR_RADIAL", "SIM_STATE", "HEARTBEAT", "SYSTEM_TIME")
+STATUS_SCHEMA = {"type": "object", "properties": {
+    "t": {"type": "number"}, "filter": {"type": "string"}, "sigma_cal_deg": {"type": "number"},
+    "sigma_north_m": {"type": "number"}, "sigma_east_m": {"type": "number"}, "nis": {"type": "number"},
+    "nees": {"type": ["number", "null"]}, "gated": {"type": "integer"}, "updates": {"type": "integer"},
+    "diverged": {"type": "boolean"}, "innovation": {"type": "array", "items": {"type": "number"}}}}
+POINT_SCHEMA = {"type": "object", "properties": {
+    "t": {"type": "number"}, "filter": {"type": "string"}, "bearing_deg": {"type": "number"},
+    "error_deg": {"type": "number"}, "sigma_deg": {"type": "number"}, "bin": {"type": "integer"},
+    "count": {"type": "integer"}}}
+NOTICE_SCHEMA = {"type": "object", "properties": {
+    "t": {"type": "number"}, "level": {"type": "string"}, "text": {"type": "string"}}}
+STATE_SCHEMA = {"type": "object", "properties": {
+    "t": {"type": "number"}, "filter": {"type": "string"},
+    "states": {"type": "array", "items": {"type": "string"}},
+    "x": {"type": "array", "items": {"type": "number"}}, "sigma": {"type": "array", "items": {"type": "number"}}}}
+
+
+@dataclass
+class Snapshot:
+    """A copy of everything a display needs, taken at one instant."""
+
+    t: float
+    elapsed_s: float
+    circuits: float
+    bearing_deg: float | None
+    range_m: float | None
+    position_ne: tuple[float, float] | None
+    filters: dict[str, FilterStatus | None]
+    profiles: dict[str, dict[str, np.ndarray]]
+    mean_abs_true_error_deg: dict[str, float | None]
+    max_abs_true_error_deg: dict[str, float | None]
+    link: link.LinkStats | None
+    notices: list[dict]
+    messages: int
+    paused: bool
+    recording: str | None
+    done: bool
+    error: str | None
+    track_ne: list[tuple[float, float]] = field(default_factory=list)
+
+
+class Gateway:
+    """Read ``url``, run the pipeline, publish events. Thread-safe for one reader thread."""
+
+    def __init__(self, s: Scenario, url: str, *, designs: list[FilterDesign] | None = None,
+                 signing: link.SigningConfig | None = None, record: str | Path | None = None,
+                 tlog: str | Path | None = None, forward: str | None = None, keep_history: bool = False,
+                 truth_profile: Callable[[Any], Any] | None = None, salvage: bool = False,
+                 replay_rate: float | None = None, on_event: Callable[[dict], None] | None = None):
+        self.s, self.url = s, url
+        self.spec = link.parse_connection(url)
+        self.signing = signing
+        self.pipeline = Pipeline(s, designs, keep_history=keep_history, truth_profile=truth_profile)
+        self.salvage = salvage
+        self.replay_rate = replay_rate
+        self.on_event = on_event
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._pause = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._receiver: link.MavlinkReceiver | None = None
+        self._recorder: logs.McapRecorder | None = None
+        self._tlog: logs.TlogWriter | None = None
+        self._forward: Any = None
+        self._forward_url = forward
+        self._notices: deque[dict] = deque(maxlen=200)
+        self._track: deque[tuple[float, float]] = deque(maxlen=2000)
+        self.done = False
+        self.error: str | None = None
+        self.log_stats: logs.LogStats | None = None
+        self.rejects = link.RejectCounter()
+        if record:
+            self.start_recording(record)
+        if tlog:
+            self._tlog = logs.TlogWriter(tlog)
+
+    # ------------------------------------------------------------------ control
+
+    def start(self) -> threading.Thread:
+        self._thread = threading.Thread(target=self._run_guarded, name="vorcal-gateway", daemon=True)
+        self._thread.start()
+        return self._thread
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+        self.close()
+
+    def set_paused(self, paused: bool) -> None:
+        """Paused: messages are still read and recorded, but not processed until resumed."""
+        (self._pause.set if paused else self._pause.clear)()
+
+    @property
+    def paused(self) -> bool:
+        return self._pause.is_set()
+
+    def start_recording(self, path: str | Path) -> None:
+        with self._lock:
+            if self._recorder is None:
+                self._recorder = logs.McapRecorder(path, metadata={"scenario_station": self.s.station.ident})
+                self._notice("info", f"recording started: {Path(path).name}")
+
+    def stop_recording(self) -> None:
+        with self._lock:
+            if self._recorder is not None:
+                name = self._recorder.path.name
+                self._recorder.close()
+                self._recorder = None
+                self._notice("info", f"recording stopped: {name}")
+
+    @property
+    def recording(self) -> str | None:
+        return None if self._recorder is None else str(self._recorder.path)
+
+    def close(self) -> None:
+        with self._lock:
+            self.stop_recording()
+            if self._tlog is not None:
+                self._tlog.close()
+                self._tlog = None
+            if self._receiver is not None:
+                self._receiver.close()
+                self._receiver = None
+            if self._forward is not None:
+                try:
+                    self._forward.close()
+                except Exception:
+                    pass
+                self._forward = None
+
+    # ------------------------------------------------------------------ running
+
+    def run(self) -> None:
+        """Blocking: process the source until it ends (a log) or :meth:`stop` is called."""
+        if self._forward_url:
+            self._forward = link.open_mavlink(self._forward_url, input=False, signing=self.signing)
+        if self.spec.is_file:
+            self._run_file()
+        else:
+            self._run_socket()
+        self.done = True
+
+    def _run_guarded(self) -> None:
+        try:
+            self.run()
+        except Exception as exc:  # shown by the dashboard; the CLI re-raises through run()
+            self.error = f"{type(exc).__name__}: {exc}"
+            self.done = True
+
+    def _run_socket(self) -> None:
+        conn = link.open_mavlink(self.url, signing=self.signing)
+        self._receiver = link.MavlinkReceiver(conn)
+        while not self._stop.is_set():
+            batch = self._receiver.poll(0.1)
+            if batch:
+                self._handle(batch, wall=True)
+            if self._receiver.eof:
+                break
+
+    def _run_file(self) -> None:
+        mod = dialect.load()
+        mav = mod.MAVLink(None)
+        wanted = {mod.mavlink_map_by_name(n) for n in PIPELINE_TYPES} if hasattr(mod, "mavlink_map_by_name") else None
+        ids = _ids_for(mod, PIPELINE_TYPES) if wanted is None else wanted
+        it = logs.open_log(str(self.spec.path), salvage=self.salvage, crc_extra=logs.crc_extra_map(mod, ids), msgids=ids)
+        validator = link.ValidatorState()
+        t0_log = t0_wall = None
+        batch: list[tuple[float, Any]] = []
+        try:
+            for rec in it:
+                if self._stop.is_set():
+                    break
+                try:
+                    msg = mav.decode(bytearray(rec.raw))
+                except Exception:
+                    self.rejects.reject("bad_crc_or_frame")
+                    continue
+                reason = link.validate(msg, validator)
+                if reason:
+                    self.rejects.reject(reason)
+                    continue
+                self.rejects.accept(msg.get_type())
+                batch.append((rec.t_unix_s, msg))
+                if self.replay_rate:
+                    t0_log = rec.t_unix_s if t0_log is None else t0_log
+                    t0_wall = time.monotonic() if t0_wall is None else t0_wall
+                    lag = (rec.t_unix_s - t0_log) / self.replay_rate - (time.monotonic() - t0_wall)
+                    if lag > 0.02:
+                        self._handle(batch, wall=False)
+                        batch = []
+                        time.sleep(lag)
+                if len(batch) >= 2000:
+                    self._handle(batch, wall=False)
+                    batch = []
+            self._handle(batch, wall=False)
+        finally:
+            self.log_stats = getattr(it, "stats", None)
+            it.close()
+
+    def _handle(self, batch: list[tuple[float, Any]], wall: bool) -> None:
+        while self._pause.is_set() and not self._stop.is_set():
+            self._record_only(batch)
+            batch = []
+            time.sleep(0.05)
+        with self._lock:
+            self._record_only(batch)
+            for _, msg in batch:
+                for ev in self.pipeline.feed(msg):
+                    self._publish(ev)
+
+    def _record_only(self, batch: list[tuple[float, Any]]) -> None:
+        for t, msg in batch:
+            if self._recorder is not None:
+                self._recorder.write_mavlink(msg, t)
+            if self._tlog is not None:
+                self._tlog.write(msg.get_msgbuf(), t)
+            if self._forward is not None:
+                link.forward(self._forward, msg)
+
+    def _publish(self, ev: dict) -> None:
+        kind = ev["type"]
+        if kind == "notice":
+            self._notices.append(ev)
+        if self.on_event is not None:
+            self.on_event(ev)
+        if self._recorder is not None:
+            t = time.time()
+            if kind == "filter_status":
+                self._recorder.write_json(f"/vorcal/filter/{ev['filter']}/status", ev, t, "vorcal.FilterStatus",
+                                          STATUS_SCHEMA)
+                tr = self.pipeline.tracks[ev["filter"]]
+                x = tr.filt.full_state()[0]
+                sig = np.sqrt(np.clip(np.diagonal(tr.filt.P[0]), 0, None))
+                self._recorder.write_json(f"/vorcal/filter/{ev['filter']}/state",
+                                          {"t": ev["t"], "filter": ev["filter"], "states": list(tr.design_states),
+                                           "x": x[tr.filt.index], "sigma": sig}, t, "vorcal.FilterState", STATE_SCHEMA)
+            elif kind == "profile_point":
+                self._recorder.write_json(f"/vorcal/profile/{ev['filter']}", ev, t, "vorcal.ProfilePoint", POINT_SCHEMA)
+            else:
+                self._recorder.write_json("/vorcal/notice", ev, t, "vorcal.Notice", NOTICE_SCHEMA)
+        if self._forward is not None:
+            self._forward_event(ev)
+        if kind == "profile_point" and self.pipeline.corrected_ne is not None and ev["filter"] == self._first():
+            self._track.append(self.pipeline.corrected_ne)
+
+    def _first(self) -> str:
+        return next(iter(self.pipeline.tracks))
+
+    def _forward_event(self, ev: dict) -> None:
+        mav = self._forward.mav
+        t_us = int(ev["t"] * 1e6)
+        if ev["type"] == "filter_status":
+            flags = 1 if ev["diverged"] else 0
+            link.send(self._forward, mav.vorcal_filter_status_encode(
+                t_us, int(ev["filter"]), ev["sigma_cal_deg"], ev["sigma_north_m"], ev["sigma_east_m"],
+                ev["nis"] if np.isfinite(ev["nis"]) else 0.0, ev["gated"], ev["updates"], flags))
+        elif ev["type"] == "profile_point":
+            link.send(self._forward, mav.vorcal_profile_point_encode(
+                t_us, int(ev["filter"]), ev["bearing_deg"], ev["error_deg"], ev["sigma_deg"], ev["bin"],
+                min(ev["count"], 65535)))
+
+    def _notice(self, level: str, text: str) -> None:
+        ev = {"type": "notice", "t": self.pipeline.t_last, "level": level, "text": text}
+        self._notices.append(ev)
+        if self.on_event is not None:
+            self.on_event(ev)
+
+    # ------------------------------------------------------------------ reading state
+
+    def snapshot(self) -> Snapshot:
+        with self._lock:
+            p = self.pipeline
+            mean_true, max_true = {}, {}
+            for name, tr in p.tracks.items():
+                e = np.abs(tr.true_profile_errors) if tr.true_profile_errors else None
+                mean_true[name] = None if e is None else float(e.mean())
+                max_true[name] = None if e is None else float(e.max())
+            return Snapshot(
+                t=p.t_last, elapsed_s=p.elapsed_s, circuits=p.circuits, bearing_deg=p.current_bearing_deg,
+                range_m=p.current_range_m, position_ne=p.corrected_ne,
+                filters={n: tr.status for n, tr in p.tracks.items()}, profiles=p.profile_tables(),
+                mean_abs_true_error_deg=mean_true, max_abs_true_error_deg=max_true,
+                link=self._receiver.stats() if self._receiver is not None else None,
+                notices=list(self._notices), messages=p.message_count, paused=self.paused,
+                recording=self.recording, done=self.done, error=self.error, track_ne=list(self._track),
+            )
+
+
+def _ids_for(mod: Any, names: tuple[str, ...]) -> set[int]:
+    ids = set()
+    for msgid, cls in mod.mavlink_map.items():
+        if cls.msgname in names:
+            ids.add(msgid)
+    return ids
+
+
+def save_report(gateway: Gateway, out_dir: str | Path) -> Path:
+    """Write the calibration report of what the gateway has seen so far (dashboard key 's')."""
+    from .process import write_report
+
+    with gateway._lock:
+        return write_report(gateway.pipeline, Path(out_dir), smoothed=gateway.pipeline.keep_history)
