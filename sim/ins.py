@@ -43,12 +43,12 @@ def rotation_log(R: np.ndarray) -> np.ndarray:
 
 
 def markov_paths(
-    s: Scenario, t: np.ndarray, runs: int, rng: np.random.Generator,
+    s: Scenario, t: np.ndarray, runs: int, rng: np.random.Generator | None,
     x0: np.ndarray | None = None, noise: bool = True,
 ) -> np.ndarray:
     """The 13 Markov states (runs, K+1, 13) at times ``t``, exactly discretised:
     x_{k+1} = e^{-dt/T} x_k + sigma sqrt(1 - e^{-2 dt/T}) n_k. ``x0`` defaults to a stationary
-    draw; ``noise=False`` gives the deterministic decay x0 e^{-t/T}."""
+    draw; ``noise=False`` gives the deterministic decay x0 e^{-t/T} (then ``rng`` may be None)."""
     tau, sig = model.markov_parameters(s)
     if x0 is None:
         x0 = rng.standard_normal((runs, len(tau))) * sig

@@ -7,11 +7,13 @@ h(x) predicts, which ties the simulator to the filter through independent code.
 
 Frames: body x forward, y right, z down; attitude by ZYX Euler angles (yaw, pitch, roll),
 C_b^n = Rz(yaw) Ry(pitch) Rx(roll). Azimuth is about z from x towards y; elevation is positive
-up, so it is negative for a station below the aircraft. The INS platform is the true NED frame
-rotated by exp(-[eps x]): C_b^p = exp(-[eps x]) C_b^n.
+up (towards -z), so in the level frames it is negative for the station below. In the body frame
+the bank can lift it above zero: on the nominal clockwise orbit the station is abeam the right
+wing, 5.8 deg down, and the 7.4 deg right bank puts it at +1.7 deg. The INS platform is the true
+NED frame rotated by exp(-[eps x]): C_b^p = exp(-[eps x]) C_b^n.
 
-The attitude helpers (``euler_to_dcm`` ... ``platform_angles``, ``ins_attitude``) use numpy only,
-so the gateway can take them into the core unchanged.
+The attitude geometry the gateway also needs (Euler DCMs, resolver angles to the platform frame)
+lives in :mod:`vorcal_link.attitude`; this module adds what only a simulator needs.
 """
 
 from __future__ import annotations
@@ -19,31 +21,11 @@ from __future__ import annotations
 import numpy as np
 
 from vorcal_link import geometry
+from vorcal_link.attitude import body_angles, dcm_to_euler, euler_to_dcm
 from vorcal_link.config import Scenario
 from vorcal_link.model import Station
 
 # --------------------------------------------------------------------------- attitude (pure)
-
-
-def euler_to_dcm(roll, pitch, yaw) -> np.ndarray:
-    """C_b^n (..., 3, 3) = Rz(yaw) Ry(pitch) Rx(roll): body FRD to NED."""
-    roll, pitch, yaw = np.broadcast_arrays(*(np.asarray(a, float) for a in (roll, pitch, yaw)))
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    C = np.empty(roll.shape + (3, 3))
-    C[..., 0, 0], C[..., 0, 1], C[..., 0, 2] = cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy
-    C[..., 1, 0], C[..., 1, 1], C[..., 1, 2] = cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy
-    C[..., 2, 0], C[..., 2, 1], C[..., 2, 2] = -sp, sr * cp, cr * cp
-    return C
-
-
-def dcm_to_euler(C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Roll, pitch, yaw (rad) of a body-to-level DCM; yaw in [0, 2 pi)."""
-    roll = np.arctan2(C[..., 2, 1], C[..., 2, 2])
-    pitch = -np.arcsin(np.clip(C[..., 2, 0], -1.0, 1.0))
-    yaw = np.mod(np.arctan2(C[..., 1, 0], C[..., 0, 0]), 2 * np.pi)
-    return roll, pitch, yaw
 
 
 def rotation_exp(phi: np.ndarray) -> np.ndarray:
@@ -67,37 +49,6 @@ def skew(v: np.ndarray) -> np.ndarray:
     S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
     S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
     return S
-
-
-def direction(azimuth, elevation) -> np.ndarray:
-    """Unit vector (..., 3) at ``azimuth`` (from x towards y) and ``elevation`` (up = -z)."""
-    azimuth, elevation = np.broadcast_arrays(np.asarray(azimuth, float), np.asarray(elevation, float))
-    ce = np.cos(elevation)
-    return np.stack([ce * np.cos(azimuth), ce * np.sin(azimuth), -np.sin(elevation)], axis=-1)
-
-
-def angles(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Azimuth and elevation (positive up) of direction ``u`` (..., 3) in a z-down frame."""
-    return np.arctan2(u[..., 1], u[..., 0]), np.arctan2(-u[..., 2], np.hypot(u[..., 0], u[..., 1]))
-
-
-def platform_angles(body_az, body_el, ins_roll, ins_pitch, ins_yaw) -> tuple[np.ndarray, np.ndarray]:
-    """Line of sight in the INS-indicated level frame from resolver (body) angles.
-
-    u_p = C_b^p u_b with C_b^p the DCM of the INS Euler angles. Since C_b^p = exp(-[eps x]) C_b^n,
-    u_p = exp(-[eps x]) u_n: the true line of sight seen by the misaligned platform, which is
-    what the error model's h(x) predicts.
-    """
-    u_b = direction(body_az, body_el)
-    u_p = np.einsum("...ij,...j->...i", euler_to_dcm(ins_roll, ins_pitch, ins_yaw), u_b)
-    return angles(u_p)
-
-
-def body_angles(u_ned: np.ndarray, roll, pitch, yaw) -> tuple[np.ndarray, np.ndarray]:
-    """Resolver azimuth/elevation of NED direction ``u_ned`` for a body at (roll, pitch, yaw):
-    u_b = (C_b^n)^T u_n."""
-    C = euler_to_dcm(roll, pitch, yaw)
-    return angles(np.einsum("...ji,...j->...i", C, u_ned))
 
 
 def ins_attitude(true_roll, true_pitch, true_yaw, eps) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -90,7 +90,7 @@ def simulate(
     rng_m, outlier = sensors.laser_range(s, tm.lat, tm.lon, tm.alt, x[:, k, ix["dR"]], rng)
     b_az, b_el = sensors.resolver_angles(s, tm.lat, tm.lon, tm.alt, tm.heading, tm.roll, rng, (runs, len(k)))
     a = attitude[:, k]
-    p_az, p_el = sensors.platform_angles(b_az, b_el, a[..., 0], a[..., 1], a[..., 2])
+    p_az, p_el = platform_angles(b_az, b_el, a[..., 0], a[..., 1], a[..., 2])
     return SortieData(
         traj=traj, truth=kind, x_true=x, lat=lat, lon=lon, alt=alt, vel=vel, attitude=attitude,
         measured=measured, epochs=k, range_m=rng_m, body_az=b_az, body_el=b_el,

@@ -4,6 +4,10 @@ The resolvers give the laser's line of sight relative to the aircraft body; the 
 rotates it into the platform (indicated local-level) frame. Because the INS attitude carries the
 platform misalignment, C_b^p = (I - [eps x]) C_b^n, the result is the true line of sight rotated
 by -eps: exactly what :func:`vorcal_link.model.expected_measurement` models.
+
+Frames: body x forward, y right, z down; attitude by ZYX Euler angles (yaw, pitch, roll),
+C_b^n = Rz(yaw) Ry(pitch) Rx(roll). Azimuth is about z from x towards y; elevation is positive
+up (towards -z).
 """
 
 from __future__ import annotations
@@ -12,20 +16,20 @@ import numpy as np
 
 
 def euler_to_dcm(roll, pitch, yaw) -> np.ndarray:
-    """C_b^n (..., 3, 3) for ZYX (yaw, pitch, roll) Euler angles, body FRD to NED."""
-    cr, sr, cp, sp, cy, sy = (f(a) for a in (roll, pitch, yaw) for f in (np.cos, np.sin))
-    return np.stack(
-        [
-            np.stack([cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy], axis=-1),
-            np.stack([cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy], axis=-1),
-            np.stack([-sp, sr * cp, cr * cp], axis=-1),
-        ],
-        axis=-2,
-    )
+    """C_b^n (..., 3, 3) = Rz(yaw) Ry(pitch) Rx(roll): body FRD to NED."""
+    roll, pitch, yaw = np.broadcast_arrays(*(np.asarray(a, float) for a in (roll, pitch, yaw)))
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    C = np.empty(roll.shape + (3, 3))
+    C[..., 0, 0], C[..., 0, 1], C[..., 0, 2] = cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy
+    C[..., 1, 0], C[..., 1, 1], C[..., 1, 2] = cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy
+    C[..., 2, 0], C[..., 2, 1], C[..., 2, 2] = -sp, sr * cp, cr * cp
+    return C
 
 
 def dcm_to_euler(C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Roll, pitch, yaw (rad) of C_b^n; yaw in [0, 2 pi)."""
+    """Roll, pitch, yaw (rad) of a body-to-level DCM; yaw in [0, 2 pi)."""
     roll = np.arctan2(C[..., 2, 1], C[..., 2, 2])
     pitch = -np.arcsin(np.clip(C[..., 2, 0], -1.0, 1.0))
     yaw = np.mod(np.arctan2(C[..., 1, 0], C[..., 0, 0]), 2 * np.pi)
@@ -33,26 +37,31 @@ def dcm_to_euler(C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def direction(azimuth, elevation) -> np.ndarray:
-    """Unit vector (..., 3) in a frame whose x-y plane is the reference: elevation positive up
-    (towards -z in a z-down frame)."""
+    """Unit vector (..., 3) at ``azimuth`` (from x towards y) and ``elevation`` (up = -z)."""
+    azimuth, elevation = np.broadcast_arrays(np.asarray(azimuth, float), np.asarray(elevation, float))
     ce = np.cos(elevation)
     return np.stack([ce * np.cos(azimuth), ce * np.sin(azimuth), -np.sin(elevation)], axis=-1)
 
 
 def angles(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Azimuth (about z, from x towards y) and elevation (positive up) of direction ``u``."""
+    """Azimuth and elevation (positive up) of direction ``u`` (..., 3) in a z-down frame."""
     return np.arctan2(u[..., 1], u[..., 0]), np.arctan2(-u[..., 2], np.hypot(u[..., 0], u[..., 1]))
 
 
-def platform_angles(body_az, body_el, roll, pitch, yaw) -> tuple[np.ndarray, np.ndarray]:
-    """Line-of-sight azimuth and elevation in the INS platform frame from resolver angles
-    (body frame) and the INS-indicated attitude."""
+def platform_angles(body_az, body_el, ins_roll, ins_pitch, ins_yaw) -> tuple[np.ndarray, np.ndarray]:
+    """Line of sight in the INS-indicated level frame from resolver (body) angles.
+
+    u_p = C_b^p u_b with C_b^p the DCM of the INS Euler angles. Since C_b^p = exp(-[eps x]) C_b^n,
+    u_p = exp(-[eps x]) u_n: the true line of sight seen by the misaligned platform, which is
+    what the error model's h(x) predicts.
+    """
     u_b = direction(body_az, body_el)
-    u_p = np.einsum("...ij,...j->...i", euler_to_dcm(roll, pitch, yaw), u_b)
+    u_p = np.einsum("...ij,...j->...i", euler_to_dcm(ins_roll, ins_pitch, ins_yaw), u_b)
     return angles(u_p)
 
 
-def body_angles(los_ned: np.ndarray, roll, pitch, yaw) -> tuple[np.ndarray, np.ndarray]:
-    """Resolver angles of NED line of sight ``los_ned`` for a body with the given attitude."""
+def body_angles(u_ned: np.ndarray, roll, pitch, yaw) -> tuple[np.ndarray, np.ndarray]:
+    """Resolver azimuth/elevation of NED direction ``u_ned`` for a body at (roll, pitch, yaw):
+    u_b = (C_b^n)^T u_n."""
     C = euler_to_dcm(roll, pitch, yaw)
-    return angles(np.einsum("...ji,...j->...i", C, los_ned))
+    return angles(np.einsum("...ji,...j->...i", C, u_ned))

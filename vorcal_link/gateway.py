@@ -189,9 +189,9 @@ class Gateway:
     def _run_file(self) -> None:
         mod = dialect.load()
         mav = mod.MAVLink(None)
-        wanted = {mod.mavlink_map_by_name(n) for n in PIPELINE_TYPES} if hasattr(mod, "mavlink_map_by_name") else None
-        ids = _ids_for(mod, PIPELINE_TYPES) if wanted is None else wanted
-        it = logs.open_log(str(self.spec.path), salvage=self.salvage, crc_extra=logs.crc_extra_map(mod, ids), msgids=ids)
+        ids = _ids_for(mod, PIPELINE_TYPES)  # decode only what the pipeline reads
+        it = logs.open_log(str(self.spec.path), salvage=self.salvage, crc_extra=logs.crc_extra_map(mod, ids),
+                           msgids=ids)
         validator = link.ValidatorState()
         t0_log = t0_wall = None
         batch: list[tuple[float, Any]] = []

@@ -29,3 +29,19 @@ def out_dir(path: str | None, default: str) -> Path:
 def status(msg: str) -> None:
     """Progress and notes go to stderr so --json output on stdout stays clean."""
     print(msg, file=sys.stderr, flush=True)
+
+
+def add_signing_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing key file: 64 hex characters, or a passphrase (SHA-256, as MAVProxy)")
+    p.add_argument("--allow-unsigned-heartbeat", action="store_true",
+                   help="with a key, still accept unsigned HEARTBEATs (everything else unsigned is rejected)")
+
+
+def signing_from(args: argparse.Namespace):
+    from .. import link
+
+    if not getattr(args, "signing_key", None):
+        return None
+    return link.SigningConfig(link.load_signing_key(args.signing_key),
+                              allow_unsigned_heartbeat=args.allow_unsigned_heartbeat)

@@ -1,0 +1,191 @@
+"""The simulated aircraft as a MAVLink endpoint: what a real one would send during a sortie.
+
+Streams (aircraft time since boot on every message):
+
+    HEARTBEAT, SYSTEM_TIME   1 Hz
+    ATTITUDE                 50 Hz   INS attitude (misaligned by eps)
+    GLOBAL_POSITION_INT      10 Hz   INS position and velocity, baro height
+    ALTITUDE                 10 Hz   barometric height (altitude_amsl)
+    SIM_STATE                10 Hz   the truth, so a demo can score itself
+    VORCAL_LASER_RANGE       every measurement_interval_s (default 30 s)
+    VORCAL_LOS_ANGLES        with each laser shot, resolver angles in the body frame
+    VORCAL_VOR_RADIAL        station.receiver_rate_hz (default 5 Hz)
+
+The INS errors come from :func:`sim.sortie.simulate` at the filter step and are interpolated to
+each message's instant; the truth orbit is sampled at 50 Hz.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from vorcal_link import model
+from vorcal_link.config import Scenario
+
+from . import sensors
+from .sortie import simulate, vor_samples
+from .trajectory import generate
+from .truth import indicated_position
+
+BOOT_OFFSET_S = 1200.0  # the INS was aligned on the ground 20 min before the orbit (paper §3)
+ATTITUDE_HZ, POSITION_HZ, HEARTBEAT_HZ = 50.0, 10.0, 1.0
+SIMULATED = 128  # flags bit in our messages: simulated data must not pass as a real calibration
+VALID = 1
+
+
+@dataclass
+class Emission:
+    t: float  # sortie time, s
+    kind: str
+    values: tuple
+
+
+def _interp_x(t: np.ndarray, t_grid: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Error state (len(t), 20) linearly interpolated from the filter-step grid."""
+    return np.stack([np.interp(t, t_grid, x[:, j]) for j in range(x.shape[1])], axis=-1)
+
+
+def sortie_streams(s: Scenario, duration: float | None = None, seed: int | None = None) -> Iterator[Emission]:
+    """All messages of one simulated sortie, in time order (values are already in wire units)."""
+    rng = np.random.default_rng(s.sim.seed if seed is None else seed)
+    data = simulate(s, runs=1, rng=rng)
+    t_grid = data.traj.t
+    x = data.x_true[0]
+    t_end = t_grid[-1] if duration is None else min(duration, t_grid[-1])
+    streams = []
+
+    # 50 Hz attitude from the 50 Hz truth orbit and interpolated misalignment
+    fine = generate(s, dt=1.0 / ATTITUDE_HZ, t_end=t_end)
+    xf = _interp_x(fine.t, t_grid, x)
+    roll, pitch, yaw = sensors.ins_attitude(fine.roll, np.zeros_like(fine.t), fine.heading, xf[:, 4:7])
+    rate = np.gradient(np.unwrap(yaw), fine.t) if len(fine.t) > 1 else np.zeros_like(fine.t)
+    streams.append((Emission(t, "ATTITUDE", (r, p, y, w)) for t, r, p, y, w in zip(fine.t, roll, pitch, yaw, rate,
+                                                                                      strict=True)))
+
+    # 10 Hz INS position / baro height / truth
+    step = int(round(ATTITUDE_HZ / POSITION_HZ))
+    pos = fine.take(slice(None, None, step))
+    xp = xf[::step]
+    lat, lon, alt = indicated_position(xp, pos.lat, pos.lon, pos.alt)
+    ix = model.IDX
+    v_n, v_e = pos.v_n + xp[:, ix["dv_N"]], pos.v_e + xp[:, ix["dv_E"]]
+    streams.append((Emission(t, "POSITION", vals) for t, *vals in zip(
+        pos.t, lat, lon, alt, v_n, v_e, pos.heading, pos.lat, pos.lon, pos.alt, pos.v_n, pos.v_e, strict=True)))
+    hb = np.arange(0.0, t_end + 1e-9, 1.0 / HEARTBEAT_HZ)
+    streams.append(Emission(t, "HEARTBEAT", ()) for t in hb)
+
+    # laser shots and resolver angles at the measurement epochs
+    tm = data.t_meas
+    keep = tm <= t_end
+    streams.append((Emission(t, "LASER", (r, a, e, o)) for t, r, a, e, o in zip(
+        tm[keep], data.range_m[0][keep], data.body_az[0][keep], data.body_el[0][keep], data.outlier[0][keep],
+        strict=True)))
+
+    # the VOR receiver
+    tv, _, radial = vor_samples(s, data.traj, rng)
+    keep = tv <= t_end
+    streams.append((Emission(t, "VOR", (r,)) for t, r in zip(tv[keep], radial[keep], strict=True)))
+    yield from heapq.merge(*streams, key=lambda e: e.t)
+
+
+def encode(mav, e: Emission, s: Scenario, t_unix0: float) -> list:
+    """pymavlink messages for one emission (``mav`` is a MAVLink object of our dialect)."""
+    t_boot = e.t + BOOT_OFFSET_S
+    ms, us = int(round(t_boot * 1e3)), int(round(t_boot * 1e6))
+    flags = VALID | SIMULATED
+    if e.kind == "ATTITUDE":
+        r, p, y, w = e.values
+        y = float(np.mod(y + np.pi, 2 * np.pi) - np.pi)  # MAVLink yaw in (-pi, pi]
+        return [mav.attitude_encode(ms, float(r), float(p), y, 0.0, 0.0, float(w))]
+    if e.kind == "POSITION":
+        lat, lon, alt, v_n, v_e, hdg, tlat, tlon, talt, tv_n, tv_e = e.values
+        return [
+            mav.global_position_int_encode(ms, int(round(np.degrees(lat) * 1e7)), int(round(np.degrees(lon) * 1e7)),
+                                           int(round(alt * 1e3)), int(round((alt - s.station.alt_m) * 1e3)),
+                                           int(round(v_n * 100)), int(round(v_e * 100)), 0,
+                                           int(round(np.degrees(hdg) * 100)) % 36000),
+            mav.altitude_encode(us, float(alt), float(alt), 0.0, float(alt - s.station.alt_m),
+                                float(alt - s.station.alt_m), -1.0),
+            mav.sim_state_encode(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(hdg), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                 float(np.degrees(tlat)), float(np.degrees(tlon)), float(talt), 0.0, 0.0,
+                                 float(tv_n), float(tv_e), 0.0,
+                                 int(round(np.degrees(tlat) * 1e7)), int(round(np.degrees(tlon) * 1e7))),
+        ]
+    if e.kind == "HEARTBEAT":
+        from pymavlink.dialects.v20 import common as c
+
+        return [
+            mav.heartbeat_encode(c.MAV_TYPE_FIXED_WING, c.MAV_AUTOPILOT_GENERIC, 0, 0, c.MAV_STATE_ACTIVE),
+            mav.system_time_encode(int((t_unix0 + e.t) * 1e6), ms),
+        ]
+    if e.kind == "LASER":
+        r, a, el, outlier = e.values
+        return [
+            mav.vorcal_laser_range_encode(us, float(r), 0.3 if outlier else 0.9, flags),
+            mav.vorcal_los_angles_encode(us, float(a), float(el), flags),
+        ]
+    if e.kind == "VOR":
+        (radial,) = e.values
+        ident = s.station.ident.encode()[:4]
+        return [mav.vorcal_vor_radial_encode(us, float(radial) % 360.0, ident, s.station.frequency_khz, -70.0, flags)]
+    raise ValueError(e.kind)
+
+
+def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: float | None = None,
+                 seed: int | None = None, signing=None, faults: str | None = None,
+                 progress=None) -> int:
+    """Send the sortie to ``url`` paced at ``rate`` x real time (None: as fast as possible).
+    A ``.tlog`` path is written directly, with the aircraft's time as the record time."""
+    import time
+
+    from vorcal_link import dialect, link, logs
+
+    from .faults import FaultyLink, parse_faults
+
+    mod = dialect.load()
+    t_unix0 = time.time()
+    spec = link.parse_connection(url)
+    if spec.kind == "tlog":
+        sink = logs.TlogWriter(spec.path)
+        mav = mod.MAVLink(None, srcSystem=1, srcComponent=1)
+
+        def write(msg, t: float) -> None:
+            sink.write(msg.pack(mav), t_unix0 + t)
+    else:
+        conn = link.open_mavlink(url, input=False, source_system=1, source_component=1, signing=signing)
+        mav = conn.mav
+        sink = FaultyLink(conn, parse_faults(faults)) if faults else None
+
+        def write(msg, t: float) -> None:
+            data = msg.pack(mav)
+            if sink is not None:
+                sink.send(data, t)
+            else:
+                conn.write(data)
+    sent = 0
+    wall0 = time.monotonic()
+    next_report = 10.0
+    try:
+        for e in sortie_streams(s, duration, seed):
+            if rate is not None:
+                lag = e.t / rate - (time.monotonic() - wall0)
+                if lag > 0.002:
+                    time.sleep(lag)
+            for msg in encode(mav, e, s, t_unix0):
+                write(msg, e.t)
+                sent += 1
+            if progress is not None and e.t >= next_report:
+                progress(f"sim t={e.t:7.1f} s  sent={sent}")
+                next_report += 60.0
+        if sink is not None and hasattr(sink, "drain"):
+            sink.drain()
+    finally:
+        if spec.kind == "tlog":
+            sink.close()
+        else:
+            conn.close()
+    return sent

@@ -1,0 +1,234 @@
+"""The vorcal dashboard: a Textual app over a running :class:`~vorcal_link.gateway.Gateway`.
+
+The gateway's thread reads the link and runs the filters. A thread worker here copies a
+snapshot out of it a few times a second (``Gateway.snapshot`` takes the gateway's lock, which a
+large batch of log messages can hold for a while, so it must not run on the UI thread), and a
+timer redraws from the newest snapshot at most ``REDRAW_HZ`` times a second. Each panel is
+redrawn only when the part of the snapshot it shows has changed.
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from collections.abc import Callable
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from textual import work
+from textual.app import App, ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal
+from textual.reactive import reactive
+from textual.widgets import DataTable, Footer, Header
+from textual.worker import get_current_worker
+
+from vorcal_link.gateway import Gateway, Snapshot, save_report
+
+from .widgets import FilterTable, HelpScreen, LinkPanel, PositionPlot, ProfilePlot, SortiePanel
+
+REDRAW_HZ = 10.0
+MAX_TOASTS_PER_TICK = 3  # an outlier storm must not bury the screen in toasts
+FILTER_KEYS = {"1": "20", "2": "12", "3": "10"}
+SEVERITY = {"info": "information", "warning": "warning", "error": "error"}
+
+
+def timestamp() -> str:
+    return datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
+class VorcalApp(App[None]):
+    """Live (or replayed) VOR calibration: profile, position, filters, link, progress."""
+
+    CSS_PATH = "app.tcss"
+    TITLE = "vorcal"
+    BINDINGS = [
+        *(Binding(k, f"select_filter('{name}')", f"{name}-state") for k, name in FILTER_KEYS.items()),
+        Binding("p", "toggle_pause", "pause"),
+        Binding("s", "save_report", "save report"),
+        Binding("r", "toggle_recording", "record"),
+        Binding("question_mark", "help", "help", key_display="?"),
+        Binding("q", "quit", "quit"),
+        # Textual leaves ctrl+c to copy; here it should stop everything like q does
+        Binding("ctrl+c", "quit", "quit", show=False, priority=True),
+    ]
+
+    selected: reactive[str] = reactive("20")
+
+    def __init__(self, gateway: Gateway, *, out_dir: str | Path = "vorcal-reports",
+                 truth_profile: Callable[[Any], Any] | None = None, source_label: str | None = None,
+                 sim_status: Callable[[], str | None] | None = None, quit_after_s: float | None = None,
+                 redraw_hz: float = REDRAW_HZ) -> None:
+        super().__init__()
+        self.gateway = gateway
+        self.out_dir = Path(out_dir)
+        self.source_label = source_label or gateway.url
+        self.sim_status = sim_status
+        self.quit_after_s = quit_after_s
+        self.period = 1.0 / min(redraw_hz, REDRAW_HZ)
+        self.filter_names = list(gateway.pipeline.tracks)
+        s = gateway.s
+        self.tolerances = [("alignment", s.calibration.alignment_tol_deg), ("bends", s.calibration.bends_tol_deg)]
+        self.bins_total = int(round(360.0 / s.calibration.bin_deg))
+        self.truth_curve = self._truth_curve(truth_profile or gateway.pipeline.truth_profile)
+        self.latest: Snapshot | None = None
+        self.drawn: Snapshot | None = None
+        self._signatures: dict[str, Any] = {}
+        self._last_notice: tuple | None = None
+        self._sim_noted = False
+        self.reports: list[Path] = []
+        self.title = f"vorcal · {s.station.ident} {s.station.frequency_khz / 1000:.2f} MHz"
+        self.sub_title = self.source_label
+        self.set_reactive(VorcalApp.selected, "20" if "20" in self.filter_names else self.filter_names[0])
+
+    @staticmethod
+    def _truth_curve(fn: Callable[[Any], Any] | None) -> tuple[np.ndarray, np.ndarray] | None:
+        """The known station profile (simulation only), sampled once for drawing."""
+        if fn is None:
+            return None
+        b = np.arange(0.0, 361.0, 1.0)
+        try:
+            y = np.asarray(fn(np.radians(b)), float)
+        except (TypeError, ValueError):  # a scalar-only callable
+            y = np.array([float(fn(v)) for v in np.radians(b)])
+        return b, np.broadcast_to(y, b.shape)
+
+    def compose(self) -> ComposeResult:
+        yield Header()
+        with Horizontal(id="top"):
+            yield ProfilePlot(id="profile")
+            yield PositionPlot(id="position")
+        with Horizontal(id="bottom"):
+            yield FilterTable(id="filters")
+            yield LinkPanel(id="link")
+            yield SortiePanel(id="sortie")
+        yield Footer()
+
+    def on_mount(self) -> None:
+        self.query_one("#profile").border_title = "profile"
+        self.query_one("#position").border_title = "position"
+        self.query_one("#filters").border_title = "filters"
+        self.query_one("#link").border_title = "link"
+        self.query_one("#sortie").border_title = "sortie"
+        self.gateway.start()
+        self.poll_snapshots()
+        self.set_interval(self.period, self.redraw)
+        if self.quit_after_s is not None:
+            self.set_timer(self.quit_after_s, self.exit)
+
+    def on_unmount(self) -> None:
+        self.gateway.stop()
+
+    # ------------------------------------------------------------------ data in
+
+    @work(thread=True, exclusive=True, group="snapshots")
+    def poll_snapshots(self) -> None:
+        worker = get_current_worker()
+        while not worker.is_cancelled:
+            self.latest = self.gateway.snapshot()  # one reference assignment: no lock needed
+            time.sleep(self.period)
+
+    # ------------------------------------------------------------------ drawing
+
+    def _changed(self, part: str, signature: Any) -> bool:
+        if self._signatures.get(part) == signature:
+            return False
+        self._signatures[part] = signature
+        return True
+
+    def redraw(self) -> None:
+        snap = self.latest
+        if snap is None or snap is self.drawn:
+            return
+        self.drawn = snap
+        name = self.selected
+        prof = snap.profiles.get(name)
+        if self._changed("profile", (name, None if prof is None else int(prof["count"].sum()))):
+            self.query_one(ProfilePlot).show(name, prof, self.tolerances, self.truth_curve)
+        if self._changed("position", (len(snap.track_ne), snap.track_ne[-1] if snap.track_ne else None)):
+            self.query_one(PositionPlot).show(snap.track_ne, snap.position_ne, self.gateway.s.orbit.radius_m)
+        status = {n: None if f is None else (f.t, f.updates, f.gated) for n, f in snap.filters.items()}
+        if self._changed("filters", (name, status, tuple(snap.mean_abs_true_error_deg.values()))):
+            self.query_one(FilterTable).show(snap, name)
+        self.query_one(LinkPanel).show(snap.link, self.source_label, self.gateway.spec.is_file)
+        sim = self.sim_status() if self.sim_status is not None else None
+        self.query_one(SortiePanel).show(snap, self.gateway.s.orbit.circuits, self.bins_total, name, sim)
+        self.query_one("#profile").border_subtitle = f"{name}-state"
+        self._toast_notices(snap)
+        if sim and not sim.startswith("running") and not self._sim_noted:
+            self._sim_noted = True
+            self.notify(f"simulator {sim}; press q to quit", title="simulator")
+
+    def _toast_notices(self, snap: Snapshot) -> None:
+        """Toast the notices that are new since the last redraw (the list is a sliding window)."""
+        if not snap.notices:
+            return
+        keys = [(n["t"], n["level"], n["text"]) for n in snap.notices]
+        new = keys
+        if self._last_notice is not None and self._last_notice in keys:
+            new = keys[len(keys) - keys[::-1].index(self._last_notice):]
+        self._last_notice = keys[-1]
+        for t, level, text in new[-MAX_TOASTS_PER_TICK:]:
+            self.notify(text, title=f"t = {t:.0f} s", severity=SEVERITY.get(level, "information"),
+                        timeout=8 if level == "error" else 4)
+        if len(new) > MAX_TOASTS_PER_TICK:
+            self.notify(f"and {len(new) - MAX_TOASTS_PER_TICK} more notices", severity="warning")
+
+    def watch_selected(self) -> None:
+        self.drawn = None  # redraw at once, even if no new data has come in
+
+    # ------------------------------------------------------------------ actions
+
+    def action_select_filter(self, name: str) -> None:
+        if name not in self.filter_names:
+            self.notify(f"the {name}-state filter is not running (started: {', '.join(self.filter_names)})",
+                        severity="warning")
+            return
+        self.selected = name
+
+    def action_toggle_pause(self) -> None:
+        self.gateway.set_paused(not self.gateway.paused)
+        self.notify("paused: the link is still read and recorded" if self.gateway.paused else "resumed")
+        self.drawn = None
+
+    @work(thread=True, group="io")
+    def action_save_report(self) -> None:
+        # the report writer takes the gateway's lock: keep it off the UI thread
+        path = self.out_dir / f"report-{timestamp()}"
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            written = save_report(self.gateway, path)
+        except Exception as exc:  # a failed save must not take the dashboard down
+            self.call_from_thread(self.notify, f"report not saved: {exc}", severity="error")
+            return
+        self.reports.append(Path(written))
+        self.call_from_thread(self.notify, f"report saved to {written}", title="report")
+
+    @work(thread=True, group="io")
+    def action_toggle_recording(self) -> None:
+        try:
+            if self.gateway.recording:
+                self.gateway.stop_recording()  # the gateway posts a notice either way
+            else:
+                self.out_dir.mkdir(parents=True, exist_ok=True)
+                self.gateway.start_recording(self.out_dir / f"vorcal-{timestamp()}.mcap")
+        except Exception as exc:
+            self.call_from_thread(self.notify, f"recording: {exc}", severity="error")
+
+    def action_help(self) -> None:
+        if not isinstance(self.screen, HelpScreen):
+            self.push_screen(HelpScreen())
+
+    def export_text(self) -> str:
+        """The current screen as plain text (a README capture), as export_screenshot renders it."""
+        console = Console(width=self.size.width, height=self.size.height, file=io.StringIO(), record=True,
+                          force_terminal=True, color_system=None, legacy_windows=False, safe_box=False)
+        console.print(self.screen._compositor.render_update(full=True, screen_stack=self._background_screens))
+        return "\n".join(line.rstrip() for line in console.export_text().splitlines()) + "\n"
+
+    def on_data_table_row_selected(self, event: DataTable.RowSelected) -> None:
+        if event.row_key.value in self.filter_names:
+            self.selected = str(event.row_key.value)

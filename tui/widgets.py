@@ -1,0 +1,237 @@
+"""Display widgets for the vorcal dashboard.
+
+Every widget here only draws what it is handed: a :class:`~vorcal_link.gateway.Snapshot` or
+parts of one. None of them computes an estimate; the gateway thread has done that already.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from rich.text import Text
+from textual.app import ComposeResult
+from textual.binding import Binding
+from textual.containers import VerticalScroll
+from textual.screen import ModalScreen
+from textual.widgets import DataTable, Markdown, Static
+from textual_plotext import PlotextPlot
+
+from vorcal_link.gateway import Snapshot
+from vorcal_link.link import LinkStats
+from vorcal_link.pipeline import FilterStatus
+
+DASH = "—"
+
+
+def fmt(value: float | None, spec: str = ".2f", scale: float = 1.0) -> str:
+    """A number for a table cell; unknown (None or NaN) reads as a dash, not as 0."""
+    if value is None or not math.isfinite(value):
+        return DASH
+    return format(value * scale, spec)
+
+
+def clock(seconds: float) -> str:
+    s = max(int(seconds), 0)
+    return f"{s // 3600:d}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+class ProfilePlot(PlotextPlot):
+    """Station error against bearing for one filter: bins, +-sigma band, tolerances, truth."""
+
+    def show(self, filter_name: str, profile: dict[str, np.ndarray] | None,
+             tolerances: Sequence[tuple[str, float]], truth: tuple[np.ndarray, np.ndarray] | None) -> None:
+        plt = self.plt
+        plt.clear_data()
+        plt.title(f"Station error by bearing, {filter_name}-state filter")
+        plt.xlabel("bearing from station (deg true)")
+        plt.xlim(0, 360)
+        plt.xticks([0, 45, 90, 135, 180, 225, 270, 315, 360])
+        extent = 0.0
+        if truth is not None:
+            plt.plot(truth[0], truth[1], marker="braille", color="green", label="true station error")
+            extent = max(extent, float(np.max(np.abs(truth[1]))))
+        if profile is not None:
+            filled = profile["count"] > 0
+            if filled.any():
+                b = profile["bearing_deg"][filled]
+                e = profile["error_deg"][filled]
+                sig = profile["sigma_deg"][filled]
+                # the band first, so the estimate is drawn on top of it
+                plt.plot(b, e + sig, marker="braille", color="blue", label="+-1 sigma")
+                plt.plot(b, e - sig, marker="braille", color="blue")
+                plt.scatter(b, e, marker="hd", color="cyan", label=f"estimate ({int(filled.sum())} bins)")
+                extent = max(extent, float(np.nanmax(np.abs(e) + sig)))
+        # always show the tightest tolerance; wider ones only once the data come near them
+        tight = min((v for _, v in tolerances), default=2.0)
+        top = max(tight + 0.5, 1.1 * extent)
+        for i, (label, value) in enumerate(sorted(tolerances, key=lambda t: t[1])):
+            if value > top:
+                continue
+            color = "yellow" if i == 0 else "red"
+            plt.hline(value, color)
+            plt.hline(-value, color)
+            plt.text(f"+-{value:g} {label}", 2, value, color=color, alignment="left")
+        plt.ylim(-top, top)
+        plt.ylabel("error (deg)")
+        self.refresh()
+
+
+class PositionPlot(PlotextPlot):
+    """Where the aircraft is: its corrected track north/east of the station (the origin)."""
+
+    def show(self, track: Sequence[tuple[float, float]], now: tuple[float, float] | None,
+             radius_m: float) -> None:
+        plt = self.plt
+        plt.clear_data()
+        plt.title("Position about the station (km)")
+        r = radius_m
+        if track:
+            a = np.asarray(track, float) / 1000.0
+            plt.scatter(a[:, 1], a[:, 0], marker="braille", color="blue")
+            r = max(r, 1000.0 * float(np.max(np.abs(a))))
+        plt.scatter([0.0], [0.0], marker="+", color="yellow")
+        plt.text("VOR", 0.0, 0.0, color="yellow", alignment="left")
+        if now is not None:
+            plt.scatter([now[1] / 1000.0], [now[0] / 1000.0], marker="@", color="red")
+        lim = 1.15 * r / 1000.0
+        plt.xlim(-lim, lim)
+        plt.ylim(-lim, lim)
+        plt.xlabel("east")
+        plt.ylabel("north")
+        self.refresh()
+
+
+class FilterTable(DataTable):
+    """The filters side by side; the selected one is marked and highlighted."""
+
+    COLUMNS = (("filter", "filter"), ("sigma_cal", "σcal °"), ("mean_true", "mean|err| °"),
+               ("max_true", "max|err| °"), ("nis", "NIS"), ("nees", "NEES"), ("innov_r", "ν range m"),
+               ("innov_az", "ν az mrad"), ("innov_el", "ν el mrad"), ("gated", "gated"),
+               ("updates", "updates"), ("state", "state"))
+
+    def on_mount(self) -> None:
+        self.cursor_type = "row"
+        self.zebra_stripes = True
+        for key, label in self.COLUMNS:
+            self.add_column(label, key=key)
+
+    def show(self, snap: Snapshot, selected: str) -> None:
+        for name, st in snap.filters.items():
+            if name not in self.rows:
+                self.add_row(*([DASH] * len(self.COLUMNS)), key=name)
+            for key, value in self._cells(name, st, snap, selected).items():
+                self.update_cell(name, key, value)
+        keys = list(self.rows)
+        if selected in self.rows and self.cursor_row != keys.index(selected):
+            self.move_cursor(row=keys.index(selected))
+
+    @staticmethod
+    def _cells(name: str, st: FilterStatus | None, snap: Snapshot, selected: str) -> dict[str, str | Text]:
+        mark = "▶ " if name == selected else "  "
+        cells: dict[str, str | Text] = {"filter": f"{mark}{name}-state",
+                                        "mean_true": fmt(snap.mean_abs_true_error_deg.get(name), ".3f"),
+                                        "max_true": fmt(snap.max_abs_true_error_deg.get(name), ".3f")}
+        if st is None:
+            cells["state"] = Text("waiting", style="dim")
+            return cells
+        innov = list(st.innovation) + [math.nan] * 3
+        cells.update({
+            "sigma_cal": fmt(st.sigma_cal_deg, ".3f"), "nis": fmt(st.nis, ".2f"), "nees": fmt(st.nees, ".2f"),
+            "innov_r": fmt(innov[0], ".1f"), "innov_az": fmt(innov[1], ".2f", 1e3),
+            "innov_el": fmt(innov[2], ".2f", 1e3), "gated": str(st.gated), "updates": str(st.updates),
+            "state": Text("DIVERGED", style="bold red") if st.diverged else Text("ok", style="green"),
+        })
+        return cells
+
+
+class LinkPanel(Static):
+    """Link health: heartbeat, rates by message type, loss, signing, rejects by reason."""
+
+    def show(self, stats: LinkStats | None, source: str, is_file: bool) -> None:
+        if stats is None:
+            what = "replaying a log (no live link)" if is_file else "opening the link..."
+            self.update(Text.assemble(("source ", "dim"), source, "\n", (what, "dim")))
+            return
+        t = Text()
+        state = ("connected", "green") if stats.connected else ("DISCONNECTED", "bold red")
+        t.append_text(Text.assemble(("source ", "dim"), source, "  ", state, "\n"))
+        age = stats.heartbeat_age_s
+        hb_style = "green" if age is not None and age < 3 else "bold red"
+        t.append_text(Text.assemble(("heartbeat ", "dim"), (f"{fmt(age, '.1f')} s ago", hb_style),
+                                    ("   signing ", "dim"), stats.signing, "\n"))
+        loss_style = "green" if stats.loss_fraction < 0.01 else "yellow" if stats.loss_fraction < 0.05 else "red"
+        t.append_text(Text.assemble(("loss ", "dim"), (f"{100 * stats.loss_fraction:.1f}%", loss_style),
+                                    f" ({stats.packets_lost} lost of {stats.packets_received + stats.packets_lost})",
+                                    ("   reconnects ", "dim"), str(stats.reconnects), "\n"))
+        rejects = ", ".join(f"{k} {v}" for k, v in sorted(stats.rejects.items()) if v) or "none"
+        t.append_text(Text.assemble(("rejects ", "dim"), (rejects, "yellow" if rejects != "none" else ""), "\n"))
+        for mtype, hz in sorted(stats.rates_hz.items()):
+            t.append_text(Text.assemble((f"{mtype.lower():<22}", "dim"), f"{hz:7.1f} Hz\n"))
+        self.update(t)
+
+
+class SortiePanel(Static):
+    """Sortie progress and what the dashboard is doing (paused, recording, finished)."""
+
+    def show(self, snap: Snapshot, planned_circuits: float, bins_total: int, selected: str,
+             sim_state: str | None) -> None:
+        prof = snap.profiles.get(selected)
+        filled = int((prof["count"] > 0).sum()) if prof is not None else 0
+        rng = DASH if snap.range_m is None else f"{snap.range_m / 1000:.2f} km"
+        t = Text.assemble(
+            ("circuits ", "dim"), f"{snap.circuits:.2f} of {planned_circuits:g}\n",
+            ("bearing  ", "dim"), f"{fmt(snap.bearing_deg, '.1f')}°   ", ("range ", "dim"), rng, "\n",
+            ("elapsed  ", "dim"), clock(snap.elapsed_s), ("   messages ", "dim"), f"{snap.messages:,}\n",
+            ("bins     ", "dim"), f"{filled} of {bins_total} ({selected}-state)\n",
+        )
+        if snap.paused:
+            t.append("PAUSED (reading, not processing)\n", style="bold yellow")
+        if snap.recording:
+            t.append_text(Text.assemble(("● REC ", "bold red"), snap.recording.rsplit("/", 1)[-1], "\n"))
+        if sim_state:
+            t.append_text(Text.assemble(("simulator ", "dim"), sim_state, "\n"))
+        if snap.error:
+            t.append(f"gateway stopped: {snap.error}\n", style="bold red")
+        elif snap.done:
+            t.append("source finished: press q to quit\n", style="bold green")
+        self.update(t)
+
+
+HELP = """\
+# vorcal dashboard
+
+The VOR error profile builds up bin by bin as the aircraft circles the station. The gateway
+runs the filters in the background; this screen only shows their state.
+
+| key | action |
+|-----|--------|
+| `1` `2` `3` | show the 20-, 12- or 10-state filter |
+| `p` | pause / resume processing (the link is still read and recorded) |
+| `s` | save a calibration report now (timestamped directory) |
+| `r` | start / stop recording to a timestamped MCAP file |
+| `?` | this help |
+| `q` | quit (stops the simulator too, in the demo) |
+
+**Plot**: cyan = bin estimate (radial minus reference bearing), blue = ±1σ,
+green = true station error (simulation only), yellow/red = flight-inspection tolerances
+(alignment ±2°, bends ±3.5°).
+
+**Table**: σcal is the filter's calibration sigma at the current bearing; mean/max |err|
+compare the profile with the true station error when it is known; NIS is the normalised
+innovation squared per degree of freedom over the last updates (about 1 when consistent);
+NEES needs the simulator's truth; ν are the last innovations.
+
+Press `escape` to close.
+"""
+
+
+class HelpScreen(ModalScreen[None]):
+    """Key bindings and what the panels mean."""
+
+    BINDINGS = [Binding("escape,question_mark,q", "app.pop_screen", "close")]
+
+    def compose(self) -> ComposeResult:
+        with VerticalScroll(id="help"):
+            yield Markdown(HELP)

@@ -1,0 +1,43 @@
+"""``vorcal process``: a tlog or MCAP log through the live pipeline, then an RTS smoother."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .. import report
+from ..filters import parse_filters
+from ..gateway import Gateway
+from ..process import summarise, write_report
+from . import common
+
+HELP = "post-process a .tlog or .mcap sortie into a calibration report"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", metavar="FILE", help="a .tlog or .mcap recording")
+    common.add_scenario_options(p)
+    p.add_argument("--filter", default="20,12,10", help="filters to run side by side (default 20,12,10)")
+    p.add_argument("--out", metavar="DIR", help="report directory (default: <log name>-report)")
+    p.add_argument("--salvage", action="store_true", help="recover every complete record of a damaged log")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON document on stdout")
+
+
+def run(args: argparse.Namespace) -> int:
+    s = common.scenario_from(args)
+    gw = Gateway(s, args.log, designs=parse_filters(args.filter), keep_history=True, salvage=args.salvage)
+    common.status(f"processing {args.log} ...")
+    gw.run()
+    stats = gw.log_stats
+    if stats is not None and (stats.skipped_bytes or stats.truncated):
+        common.status(f"salvaged: skipped {stats.skipped_bytes} bytes, {stats.resyncs} resyncs")
+    out = common.out_dir(args.out, str(args.log).rsplit(".", 1)[0] + "-report")
+    path = write_report(gw.pipeline, out)
+    if args.json:
+        doc = summarise(gw.pipeline, smoothed=True)
+        doc["rejects"] = gw.rejects.as_dict()
+        print(report.dumps(doc))
+    else:
+        print(path.read_text())
+        print(f"report written to {out}/", file=sys.stderr)
+    return 0

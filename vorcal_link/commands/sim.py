@@ -1,0 +1,45 @@
+"""``vorcal sim``: the simulated aircraft endpoint, sending a sortie as MAVLink."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..errors import UsageError
+from . import common
+
+HELP = "simulated aircraft: send a sortie as MAVLink to any connection string, or write a .tlog"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, metavar="URL",
+                   help="udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, or FILE.tlog")
+    common.add_scenario_options(p)
+    p.add_argument("--rate", default="10", help="speed against real time: 1, 10, any number, or max (default 10)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds of sortie time")
+    p.add_argument("--seed", type=int, help="random seed (default: sim.seed of the scenario)")
+    p.add_argument("--faults", metavar="SPEC",
+                   help="link faults, e.g. loss=0.2,dup=0.01,reorder=0.05,delay=0.05:0.02,outage=120:180")
+    common.add_signing_options(p)
+
+
+def parse_rate(text: str) -> float | None:
+    if text == "max":
+        return None
+    try:
+        rate = float(text)
+    except ValueError:
+        raise UsageError(f"--rate: expected a number or 'max', got {text!r}") from None
+    if rate <= 0:
+        raise UsageError(f"--rate: must be positive, got {text}")
+    return rate
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.endpoint import run_endpoint
+
+    s = common.scenario_from(args)
+    rate = parse_rate(args.rate)
+    sent = run_endpoint(s, args.out, rate=rate, duration=args.duration, seed=args.seed,
+                        signing=common.signing_from(args), faults=args.faults, progress=common.status)
+    common.status(f"sent {sent} messages")
+    return 0

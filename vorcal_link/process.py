@@ -1,0 +1,114 @@
+"""The calibration report of a processed sortie: profile tables, harmonic fit, tolerances, plots.
+
+``vorcal process`` and the dashboard's save key both call :func:`write_report`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import calibration, report
+from .pipeline import Pipeline
+
+
+def summarise(pipeline: Pipeline, smoothed: bool) -> dict:
+    """Everything the report says, as one JSON-able document."""
+    s = pipeline.s
+    filtered = pipeline.profile_tables()
+    smooth = pipeline.smoothed_profiles() if smoothed else {}
+    out: dict = {"station": s.station.ident, "declination_deg": s.station.declination_deg,
+                 "messages": pipeline.message_count, "circuits": pipeline.circuits,
+                 "elapsed_s": pipeline.elapsed_s, "bin_deg": s.calibration.bin_deg, "filters": {}}
+    for name, table in filtered.items():
+        tr = pipeline.tracks[name]
+        entry: dict = {"states": list(tr.filt.design.keep), "profile": table}
+        if name in smooth:
+            entry["profile_smoothed"] = smooth[name]
+        for key, tab in (("filtered", table), ("smoothed", smooth.get(name))):
+            if tab is None or not np.isfinite(tab["error_deg"]).any():
+                continue
+            ok = np.isfinite(tab["error_deg"])
+            fit = calibration.harmonic_fit(tab["bearing_deg"][ok], tab["error_deg"][ok])
+            entry[f"fit_{key}"] = fit.__dict__
+            entry[f"tolerances_{key}"] = calibration.tolerance_check(fit, tab, s.calibration)
+        st = tr.status
+        entry["status"] = None if st is None else st.__dict__
+        entry["bins_filled"] = tr.profile.filled()
+        if tr.true_profile_errors:
+            e = np.abs(tr.true_profile_errors)
+            entry["abs_error_vs_truth_deg"] = {"mean": float(e.mean()), "max": float(e.max())}
+        out["filters"][name] = entry
+    return out
+
+
+def write_report(pipeline: Pipeline, out: Path, smoothed: bool = True) -> Path:
+    """Write CSV, JSON, PNG and a Markdown summary into ``out``; returns the summary path."""
+    out.mkdir(parents=True, exist_ok=True)
+    doc = summarise(pipeline, smoothed)
+    report.write_json(out / "report.json", doc)
+    for name, f in doc["filters"].items():
+        report.write_csv(out / f"profile_{name}.csv", f["profile"])
+        if "profile_smoothed" in f:
+            report.write_csv(out / f"profile_{name}_smoothed.csv", f["profile_smoothed"])
+        plot_profile(name, f, pipeline.s, out / f"profile_{name}.png")
+    path = out / "summary.md"
+    path.write_text(markdown(doc))
+    return path
+
+
+def markdown(doc: dict) -> str:
+    lines = [f"# VOR calibration: {doc['station']}", "",
+             f"{doc['messages']} messages, {doc['elapsed_s']:.0f} s, {doc['circuits']:.2f} circuits, "
+             f"declination {doc['declination_deg']:+.1f} deg, bins of {doc['bin_deg']:g} deg.", "",
+             "## Filter comparison", ""]
+    rows = []
+    for name, f in doc["filters"].items():
+        st = f.get("status") or {}
+        fit = f.get("fit_smoothed") or f.get("fit_filtered") or {}
+        truth = f.get("abs_error_vs_truth_deg")
+        rows.append([f"{name}-state", f["bins_filled"], st.get("sigma_cal_deg", float("nan")),
+                     fit.get("alignment_deg", float("nan")), st.get("gated", 0), st.get("nis", float("nan")),
+                     "-" if truth is None else f"{truth['mean']:.3f} / {truth['max']:.3f}"])
+    lines.append(report.markdown_table(
+        ["filter", "bins", "sigma_cal now (deg)", "alignment (deg)", "gated", "NIS/dof", "|err vs truth| mean / max"],
+        rows))
+    for name, f in doc["filters"].items():
+        for key in ("smoothed", "filtered"):
+            fit, tol = f.get(f"fit_{key}"), f.get(f"tolerances_{key}")
+            if fit is None:
+                continue
+            lines += ["", f"## {name}-state filter, {key} profile", "",
+                      f"Alignment {fit['alignment_deg']:+.3f} deg; " + ", ".join(
+                          f"{k}-cycle {fit['amplitudes_deg'][k]:.3f} deg at {fit['phases_deg'][k]:.0f} deg"
+                          for k in fit["amplitudes_deg"]) + f"; residual rms {fit['residual_rms_deg']:.3f} deg.", ""]
+            lines.append(report.markdown_table(
+                ["check", "value (deg)", "limit (deg)", "result"],
+                [[k, v["value_deg"], v["limit_deg"], "pass" if v["pass"] else "FAIL"] for k, v in tol.items()]))
+            break
+    return "\n".join(lines) + "\n"
+
+
+def plot_profile(name: str, f: dict, s, path: Path) -> None:
+    """Error against bearing with its sigma band, filtered and smoothed, and the tolerances."""
+    plt = report.pyplot()
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    for key, style in (("profile", "o-"), ("profile_smoothed", "s--")):
+        tab = f.get(key)
+        if tab is None:
+            continue
+        b, e, sg = tab["bearing_deg"], tab["error_deg"], tab["sigma_deg"]
+        label = "filtered" if key == "profile" else "smoothed (RTS)"
+        ax.plot(b, e, style, ms=3, label=label)
+        ax.fill_between(b, e - sg, e + sg, alpha=0.2)
+    tol = s.calibration.alignment_tol_deg
+    ax.axhline(tol, color="r", lw=0.8, ls=":", label=f"alignment ±{tol:g}°")
+    ax.axhline(-tol, color="r", lw=0.8, ls=":")
+    ax.set(xlim=(0, 360), xlabel="bearing from station (deg, true)", ylabel="VOR error (deg)",
+           title=f"VOR error profile, {name}-state filter")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
