@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vorcal_link import analysis, model
+from vorcal_link.attitude import platform_angles
 from vorcal_link.config import Scenario
 from vorcal_link.trajectory import Trajectory
 
