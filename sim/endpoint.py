@@ -136,7 +136,7 @@ def encode(mav, e: Emission, s: Scenario, t_unix0: float) -> list:
 
 
 def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: float | None = None,
-                 seed: int | None = None, signing=None, faults: str | None = None,
+                 seed: int | None = None, signing=None, faults=None,
                  progress=None) -> int:
     """Send the sortie to ``url`` paced at ``rate`` x real time (None: as fast as possible).
     A ``.tlog`` path is written directly, with the aircraft's time as the record time."""
@@ -144,7 +144,7 @@ def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: 
 
     from vorcal_link import dialect, link, logs
 
-    from .faults import FaultyLink, parse_faults
+    from .faults import FaultyLink
 
     mod = dialect.load()
     t_unix0 = time.time()
@@ -158,7 +158,7 @@ def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: 
     else:
         conn = link.open_mavlink(url, input=False, source_system=1, source_component=1, signing=signing)
         mav = conn.mav
-        sink = FaultyLink(conn, parse_faults(faults)) if faults else None
+        sink = FaultyLink(conn, faults) if faults is not None else None
 
         def write(msg, t: float) -> None:
             data = msg.pack(mav)

@@ -202,3 +202,17 @@ def test_filter_covariance_agrees_with_filterpy_step_for_step():
             kf.F, kf.Q = series.Phi[k], series.Qd[k]
             kf.predict()
     assert measured.sum() >= 9
+
+
+def test_taylor_discretisation_equals_scipy_expm():
+    """The cheap series path of discretize against scipy's general matrix exponential."""
+    A = model.system_matrix(np.radians(60), 80.0, 60.0, 1.0, -0.8, S, "full")
+    Qc = model.process_noise_intensity(S)
+    for dt in (0.2, 1.0, 2.0):
+        Phi, Qd = model.discretize(A, Qc, dt)
+        n = model.N
+        M = np.zeros((2 * n, 2 * n))
+        M[:n, :n], M[:n, n:], M[n:, n:] = -A, Qc, A.T
+        E = scipy.linalg.expm(M * dt)
+        np.testing.assert_allclose(Phi, E[n:, n:].T, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(Qd, Phi @ E[:n, n:], rtol=1e-10, atol=1e-22)

@@ -21,17 +21,19 @@ from rich.console import Console
 from textual import work
 from textual.app import App, ComposeResult
 from textual.binding import Binding
-from textual.containers import Horizontal
+from textual.containers import Horizontal, Vertical
 from textual.reactive import reactive
 from textual.widgets import DataTable, Footer, Header
 from textual.worker import get_current_worker
 
 from vorcal_link.gateway import Gateway, Snapshot, save_report
 
-from .widgets import FilterTable, HelpScreen, LinkPanel, PositionPlot, ProfilePlot, SortiePanel
+from .widgets import FilterTable, HelpScreen, LinkPanel, NoticeLog, PositionPlot, ProfilePlot, SortiePanel
 
 REDRAW_HZ = 10.0
+PLOT_PERIOD_S = 0.5  # a plotext plot costs ~20 ms of GIL time to build: the gateway needs it more
 MAX_TOASTS_PER_TICK = 3  # an outlier storm must not bury the screen in toasts
+NOTICE_LINES = 4
 FILTER_KEYS = {"1": "20", "2": "12", "3": "10"}
 SEVERITY = {"info": "information", "warning": "warning", "error": "error"}
 
@@ -61,9 +63,10 @@ class VorcalApp(App[None]):
     def __init__(self, gateway: Gateway, *, out_dir: str | Path = "vorcal-reports",
                  truth_profile: Callable[[Any], Any] | None = None, source_label: str | None = None,
                  sim_status: Callable[[], str | None] | None = None, quit_after_s: float | None = None,
-                 redraw_hz: float = REDRAW_HZ) -> None:
+                 start_gateway: bool = True, redraw_hz: float = REDRAW_HZ) -> None:
         super().__init__()
         self.gateway = gateway
+        self.start_gateway = start_gateway  # False: the caller started it and will stop it
         self.out_dir = Path(out_dir)
         self.source_label = source_label or gateway.url
         self.sim_status = sim_status
@@ -77,6 +80,7 @@ class VorcalApp(App[None]):
         self.latest: Snapshot | None = None
         self.drawn: Snapshot | None = None
         self._signatures: dict[str, Any] = {}
+        self._plotted_at = -float("inf")
         self._last_notice: tuple | None = None
         self._sim_noted = False
         self.reports: list[Path] = []
@@ -100,27 +104,32 @@ class VorcalApp(App[None]):
         yield Header()
         with Horizontal(id="top"):
             yield ProfilePlot(id="profile")
-            yield PositionPlot(id="position")
+            with Vertical(id="side"):
+                yield PositionPlot(id="position")
+                yield SortiePanel(id="sortie")
         with Horizontal(id="bottom"):
-            yield FilterTable(id="filters")
+            with Vertical(id="numbers"):
+                yield FilterTable(id="filters")
+                yield NoticeLog(id="notices")
             yield LinkPanel(id="link")
-            yield SortiePanel(id="sortie")
         yield Footer()
 
     def on_mount(self) -> None:
         self.query_one("#profile").border_title = "profile"
         self.query_one("#position").border_title = "position"
-        self.query_one("#filters").border_title = "filters"
+        self.query_one("#numbers").border_title = "filters"
         self.query_one("#link").border_title = "link"
         self.query_one("#sortie").border_title = "sortie"
-        self.gateway.start()
+        if self.start_gateway:
+            self.gateway.start()
         self.poll_snapshots()
         self.set_interval(self.period, self.redraw)
         if self.quit_after_s is not None:
             self.set_timer(self.quit_after_s, self.exit)
 
     def on_unmount(self) -> None:
-        self.gateway.stop()
+        if self.start_gateway:
+            self.gateway.stop()
 
     # ------------------------------------------------------------------ data in
 
@@ -134,7 +143,7 @@ class VorcalApp(App[None]):
     # ------------------------------------------------------------------ drawing
 
     def _changed(self, part: str, signature: Any) -> bool:
-        if self._signatures.get(part) == signature:
+        if part in self._signatures and self._signatures[part] == signature:
             return False
         self._signatures[part] = signature
         return True
@@ -146,17 +155,23 @@ class VorcalApp(App[None]):
         self.drawn = snap
         name = self.selected
         prof = snap.profiles.get(name)
-        if self._changed("profile", (name, None if prof is None else int(prof["count"].sum()))):
-            self.query_one(ProfilePlot).show(name, prof, self.tolerances, self.truth_curve)
-        if self._changed("position", (len(snap.track_ne), snap.track_ne[-1] if snap.track_ne else None)):
-            self.query_one(PositionPlot).show(snap.track_ne, snap.position_ne, self.gateway.s.orbit.radius_m)
+        now = time.monotonic()
+        if now - self._plotted_at >= PLOT_PERIOD_S or self._signatures.get("profile", ("",))[0] != name:
+            self._plotted_at = now
+            if self._changed("profile", (name, None if prof is None else int(prof["count"].sum()))):
+                self.query_one(ProfilePlot).show(name, prof, self.tolerances, self.truth_curve)
+            if self._changed("position", (len(snap.track_ne), snap.track_ne[-1] if snap.track_ne else None)):
+                self.query_one(PositionPlot).show(snap.track_ne, snap.position_ne, self.gateway.s.orbit.radius_m)
         status = {n: None if f is None else (f.t, f.updates, f.gated) for n, f in snap.filters.items()}
         if self._changed("filters", (name, status, tuple(snap.mean_abs_true_error_deg.values()))):
             self.query_one(FilterTable).show(snap, name)
-        self.query_one(LinkPanel).show(snap.link, self.source_label, self.gateway.spec.is_file)
+        if self._changed("link", None if snap.link is None else (snap.link.accepted, snap.link.heartbeat_age_s)):
+            self.query_one(LinkPanel).show(snap.link, self.source_label, self.gateway.spec.is_file)
         sim = self.sim_status() if self.sim_status is not None else None
-        self.query_one(SortiePanel).show(snap, self.gateway.s.orbit.circuits, self.bins_total, name, sim)
-        self.query_one("#profile").border_subtitle = f"{name}-state"
+        if self._changed("sortie", (snap.messages, snap.paused, snap.recording, snap.done, snap.error, name, sim)):
+            self.query_one(SortiePanel).show(snap, self.gateway.s.orbit.circuits, self.bins_total, name, sim)
+        if self._changed("notices", (len(snap.notices), snap.notices[-1]["text"] if snap.notices else None)):
+            self.query_one(NoticeLog).show(snap.notices, NOTICE_LINES)
         self._toast_notices(snap)
         if sim and not sim.startswith("running") and not self._sim_noted:
             self._sim_noted = True

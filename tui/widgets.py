@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from rich.text import Text
-from textual.app import ComposeResult
+from textual.app import ComposeResult, RenderResult
 from textual.binding import Binding
 from textual.containers import VerticalScroll
 from textual.screen import ModalScreen
@@ -37,20 +37,46 @@ def clock(seconds: float) -> str:
     return f"{s // 3600:d}:{s // 60 % 60:02d}:{s % 60:02d}"
 
 
-class ProfilePlot(PlotextPlot):
-    """Station error against bearing for one filter: bins, +-sigma band, tolerances, truth."""
+def nice_ticks(limit: float, most: int = 9) -> list[float]:
+    """Symmetric ticks on round steps within +-limit (plotext's own land on 0.83, 1.67, ...)."""
+    for step in (0.25, 0.5, 1.0, 2.0, 2.5, 5.0, 10.0, 20.0, 50.0, 100.0):
+        n = int(limit / step + 1e-9)
+        if 2 * n + 1 <= most:
+            return [k * step for k in range(-n, n + 1)]
+    return [-limit, 0.0, limit]
+
+
+class SafePlot(PlotextPlot):
+    """A plot that shows a line of text instead of taking the dashboard down if plotext fails."""
+
+    def render(self) -> RenderResult:
+        try:
+            return super().render()
+        except Exception as exc:  # plotext has edge cases (e.g. its legend with < 3 visible points)
+            return Text(f"plot unavailable: {type(exc).__name__}: {exc}", style="red")
+
+
+class ProfilePlot(SafePlot):
+    """Station error against bearing for one filter: bins, +-sigma band, tolerances, truth.
+
+    The legend is the border subtitle: plotext's own legend fails on series with fewer than
+    three visible points, which is exactly how a profile starts.
+    """
+
+    LEGEND = ("[cyan]▞ estimate[/]  [blue]⣀ ±1σ[/]  {truth}[yellow]─ alignment[/]  [red]─ bends[/]")
 
     def show(self, filter_name: str, profile: dict[str, np.ndarray] | None,
              tolerances: Sequence[tuple[str, float]], truth: tuple[np.ndarray, np.ndarray] | None) -> None:
         plt = self.plt
         plt.clear_data()
         plt.title(f"Station error by bearing, {filter_name}-state filter")
+        self.border_subtitle = self.LEGEND.format(truth="[green]⣀ true station[/]  " if truth is not None else "")
         plt.xlabel("bearing from station (deg true)")
         plt.xlim(0, 360)
         plt.xticks([0, 45, 90, 135, 180, 225, 270, 315, 360])
         extent = 0.0
         if truth is not None:
-            plt.plot(truth[0], truth[1], marker="braille", color="green", label="true station error")
+            plt.plot(truth[0], truth[1], marker="braille", color="green")
             extent = max(extent, float(np.max(np.abs(truth[1]))))
         if profile is not None:
             filled = profile["count"] > 0
@@ -59,10 +85,14 @@ class ProfilePlot(PlotextPlot):
                 e = profile["error_deg"][filled]
                 sig = profile["sigma_deg"][filled]
                 # the band first, so the estimate is drawn on top of it
-                plt.plot(b, e + sig, marker="braille", color="blue", label="+-1 sigma")
+                plt.plot(b, e + sig, marker="braille", color="blue")
                 plt.plot(b, e - sig, marker="braille", color="blue")
-                plt.scatter(b, e, marker="hd", color="cyan", label=f"estimate ({int(filled.sum())} bins)")
-                extent = max(extent, float(np.nanmax(np.abs(e) + sig)))
+                plt.scatter(b, e, marker="hd", color="cyan")
+                # scale to the credible bins: one bin from before the first fix (sigma of
+                # degrees) would otherwise squash the rest; it is still drawn, off the edge
+                credible = sig < max(v for _, v in tolerances) if tolerances else np.isfinite(sig)
+                if credible.any():
+                    extent = max(extent, float(np.nanmax(np.abs(e[credible]) + sig[credible])))
         # always show the tightest tolerance; wider ones only once the data come near them
         tight = min((v for _, v in tolerances), default=2.0)
         top = max(tight + 0.5, 1.1 * extent)
@@ -72,13 +102,14 @@ class ProfilePlot(PlotextPlot):
             color = "yellow" if i == 0 else "red"
             plt.hline(value, color)
             plt.hline(-value, color)
-            plt.text(f"+-{value:g} {label}", 2, value, color=color, alignment="left")
+            plt.text(f"{label} +-{value:g}", 358, value, color=color, alignment="right")
         plt.ylim(-top, top)
+        plt.yticks(nice_ticks(top))
         plt.ylabel("error (deg)")
         self.refresh()
 
 
-class PositionPlot(PlotextPlot):
+class PositionPlot(SafePlot):
     """Where the aircraft is: its corrected track north/east of the station (the origin)."""
 
     def show(self, track: Sequence[tuple[float, float]], now: tuple[float, float] | None,
@@ -98,6 +129,8 @@ class PositionPlot(PlotextPlot):
         lim = 1.15 * r / 1000.0
         plt.xlim(-lim, lim)
         plt.ylim(-lim, lim)
+        plt.xticks(nice_ticks(lim, 7))
+        plt.yticks(nice_ticks(lim, 7))
         plt.xlabel("east")
         plt.ylabel("north")
         self.refresh()
@@ -106,10 +139,11 @@ class PositionPlot(PlotextPlot):
 class FilterTable(DataTable):
     """The filters side by side; the selected one is marked and highlighted."""
 
-    COLUMNS = (("filter", "filter"), ("sigma_cal", "σcal °"), ("mean_true", "mean|err| °"),
-               ("max_true", "max|err| °"), ("nis", "NIS"), ("nees", "NEES"), ("innov_r", "ν range m"),
-               ("innov_az", "ν az mrad"), ("innov_el", "ν el mrad"), ("gated", "gated"),
-               ("updates", "updates"), ("state", "state"))
+    # short labels: the help screen spells them out
+    COLUMNS = (("filter", "filter"), ("sigma_cal", "σcal°"), ("mean_true", "mean|e|°"),
+               ("max_true", "max|e|°"), ("nis", "NIS"), ("nees", "NEES"), ("innov_r", "ν rng m"),
+               ("innov_az", "ν az mr"), ("innov_el", "ν el mr"), ("gated", "gated"),
+               ("updates", "upd"), ("state", "state"))
 
     def on_mount(self) -> None:
         self.cursor_type = "row"
@@ -122,7 +156,7 @@ class FilterTable(DataTable):
             if name not in self.rows:
                 self.add_row(*([DASH] * len(self.COLUMNS)), key=name)
             for key, value in self._cells(name, st, snap, selected).items():
-                self.update_cell(name, key, value)
+                self.update_cell(name, key, value, update_width=True)
         keys = list(self.rows)
         if selected in self.rows and self.cursor_row != keys.index(selected):
             self.move_cursor(row=keys.index(selected))
@@ -146,6 +180,11 @@ class FilterTable(DataTable):
         return cells
 
 
+SHORT_TYPES = {"GLOBAL_POSITION_INT": "position", "ATTITUDE": "attitude", "ALTITUDE": "baro",
+               "VORCAL_LASER_RANGE": "laser", "VORCAL_LOS_ANGLES": "resolvers", "VORCAL_VOR_RADIAL": "vor",
+               "SIM_STATE": "truth", "HEARTBEAT": "heartbeat", "SYSTEM_TIME": "time"}
+
+
 class LinkPanel(Static):
     """Link health: heartbeat, rates by message type, loss, signing, rejects by reason."""
 
@@ -167,8 +206,10 @@ class LinkPanel(Static):
                                     ("   reconnects ", "dim"), str(stats.reconnects), "\n"))
         rejects = ", ".join(f"{k} {v}" for k, v in sorted(stats.rejects.items()) if v) or "none"
         t.append_text(Text.assemble(("rejects ", "dim"), (rejects, "yellow" if rejects != "none" else ""), "\n"))
-        for mtype, hz in sorted(stats.rates_hz.items()):
-            t.append_text(Text.assemble((f"{mtype.lower():<22}", "dim"), f"{hz:7.1f} Hz\n"))
+        t.append("rates (Hz)\n", style="dim")
+        rates = sorted((SHORT_TYPES.get(k, k.lower()), v) for k, v in stats.rates_hz.items())
+        for i, (mtype, hz) in enumerate(rates):
+            t.append_text(Text.assemble((f"{mtype:>10} ", "dim"), f"{hz:6.1f}", "\n" if i % 2 else "  "))
         self.update(t)
 
 
@@ -199,6 +240,19 @@ class SortiePanel(Static):
         self.update(t)
 
 
+class NoticeLog(Static):
+    """The last few notices (outages, gated outliers, divergence, recording), newest last."""
+
+    LEVEL_STYLE = {"info": "dim", "warning": "yellow", "error": "bold red"}
+
+    def show(self, notices: Sequence[dict], lines: int) -> None:
+        t = Text()
+        for n in notices[-lines:]:
+            t.append_text(Text.assemble((f"t={n['t']:6.0f} s ", "dim"),
+                                        (n["text"], self.LEVEL_STYLE.get(n["level"], "")), "\n"))
+        self.update(t if notices else Text("no notices", style="dim"))
+
+
 HELP = """\
 # vorcal dashboard
 
@@ -218,10 +272,11 @@ runs the filters in the background; this screen only shows their state.
 green = true station error (simulation only), yellow/red = flight-inspection tolerances
 (alignment ±2°, bends ±3.5°).
 
-**Table**: σcal is the filter's calibration sigma at the current bearing; mean/max |err|
-compare the profile with the true station error when it is known; NIS is the normalised
-innovation squared per degree of freedom over the last updates (about 1 when consistent);
-NEES needs the simulator's truth; ν are the last innovations.
+**Table**: σcal° is the filter's calibration sigma at the current bearing; mean|e|° and
+max|e|° compare the profile points with the true station error when it is known (simulation);
+NIS is the normalised innovation squared per degree of freedom over the last updates (about 1
+when consistent); NEES (horizontal position) needs the simulator's truth; ν are the last
+innovations (range in m, azimuth and elevation in mrad); gated counts rejected measurements.
 
 Press `escape` to close.
 """

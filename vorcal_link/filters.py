@@ -89,13 +89,15 @@ class ModelSeries:
 
 
 def system_matrices(s: Scenario, traj: Trajectory, which: str, constant: bool = False) -> np.ndarray:
-    """A(t_k) for steps k = 0..K-1 along the trajectory, or one A at zero velocity (§6 f)."""
+    """A over steps k = 0..K-1 along the trajectory (the mean of its ends), or one A at zero
+    velocity (§6 f)."""
     if constant:
         z = np.zeros(len(traj) - 1)
         lat = np.full_like(z, traj.lat[0])
         return model.system_matrix(lat, z, z, z, z, s, which)
     f_n, f_e = model.specific_force(traj.lat, traj.v_n, traj.v_e, traj.a_n, traj.a_e, s)
-    return model.system_matrix(traj.lat[:-1], traj.v_n[:-1], traj.v_e[:-1], f_n[:-1], f_e[:-1], s, which)
+    A = model.system_matrix(traj.lat, traj.v_n, traj.v_e, f_n, f_e, s, which)
+    return 0.5 * (A[:-1] + A[1:])  # mid-step: second-order accurate in the step
 
 
 def full_series(s: Scenario, traj: Trajectory, which: str, constant: bool = False) -> ModelSeries:

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from . import dialect, link, logs
+from . import dialect, link, logs, model
 from .config import Scenario
 from .filters import FilterDesign
 from .pipeline import FilterStatus, Pipeline
@@ -218,7 +218,7 @@ class Gateway:
                         self._handle(batch, wall=False)
                         batch = []
                         time.sleep(lag)
-                if len(batch) >= 2000:
+                if len(batch) >= 500:
                     self._handle(batch, wall=False)
                     batch = []
             self._handle(batch, wall=False)
@@ -233,9 +233,8 @@ class Gateway:
             time.sleep(0.05)
         with self._lock:
             self._record_only(batch)
-            for _, msg in batch:
-                for ev in self.pipeline.feed(msg):
-                    self._publish(ev)
+            for ev in self.pipeline.feed_many(msg for _, msg in batch):
+                self._publish(ev)
 
     def _record_only(self, batch: list[tuple[float, Any]]) -> None:
         for t, msg in batch:
@@ -260,9 +259,10 @@ class Gateway:
                 tr = self.pipeline.tracks[ev["filter"]]
                 x = tr.filt.full_state()[0]
                 sig = np.sqrt(np.clip(np.diagonal(tr.filt.P[0]), 0, None))
-                self._recorder.write_json(f"/vorcal/filter/{ev['filter']}/state",
-                                          {"t": ev["t"], "filter": ev["filter"], "states": list(tr.design_states),
-                                           "x": x[tr.filt.index], "sigma": sig}, t, "vorcal.FilterState", STATE_SCHEMA)
+                state = {"t": ev["t"], "filter": ev["filter"], "states": [model.STATES[i] for i in tr.filt.index],
+                         "x": x[tr.filt.index], "sigma": sig}
+                self._recorder.write_json(f"/vorcal/filter/{ev['filter']}/state", state, t, "vorcal.FilterState",
+                                          STATE_SCHEMA)
             elif kind == "profile_point":
                 self._recorder.write_json(f"/vorcal/profile/{ev['filter']}", ev, t, "vorcal.ProfilePoint", POINT_SCHEMA)
             else:

@@ -53,6 +53,13 @@ def _interp(ts: deque, vs: deque, t: float) -> Any:
     return vs[i - 1] + w * (vs[i] - vs[i - 1])
 
 
+def position_covariance_after(P: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    """Covariance (S, 2, 2) of the position error dt seconds on, r' = r + v dt, from P (S or 1,
+    n, n) whose first four states are dr_N, dr_E, dv_N, dv_E (every filter design keeps them)."""
+    d = np.asarray(dt, float)[:, None, None]
+    return P[..., :2, :2] + d * (P[..., :2, 2:4] + P[..., 2:4, :2]) + d**2 * P[..., 2:4, 2:4]
+
+
 class InsBuffer:
     """The last two minutes of INS position/velocity, attitude and baro height."""
 
@@ -165,8 +172,6 @@ class VorSample:
     lat: float
     lon: float
     alt: float
-    v_n: float
-    v_e: float
 
 
 @dataclass
@@ -179,6 +184,7 @@ class Track:
     nis_window: deque = field(default_factory=lambda: deque(maxlen=10))
     history: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
     true_profile_errors: list[float] = field(default_factory=list)
+    truth_residual: calibration.Profile | None = None  # binned (error - true station error), in simulation
     diverged_noted: bool = False
 
 
@@ -190,7 +196,8 @@ class Pipeline:
         self.s = s
         self.station = model.Station.from_scenario(s)
         self.ins = InsBuffer()
-        self.tracks = {d.name: Track(ErrorStateFilter(s, d), calibration.Profile(s.calibration.bin_deg))
+        self.tracks = {d.name: Track(ErrorStateFilter(s, d), calibration.Profile(s.calibration.bin_deg),
+                                     truth_residual=calibration.Profile(s.calibration.bin_deg))
                        for d in (designs or list(DESIGNS.values()))}
         self.keep_history = keep_history
         self.truth_profile = truth_profile  # callable(bearing_rad) -> deg, known only in simulation
@@ -222,6 +229,18 @@ class Pipeline:
             return []
         before = len(self.events)
         handler(self, msg)
+        self._advance()
+        return self.events[before:]
+
+    def feed_many(self, msgs) -> list[dict]:
+        """Take a batch of messages, then process once: VOR samples between two filter
+        instants are then handled together (the offline path)."""
+        before = len(self.events)
+        for msg in msgs:
+            self.message_count += 1
+            handler = _HANDLERS.get(msg.get_type())
+            if handler is not None:
+                handler(self, msg)
         self._advance()
         return self.events[before:]
 
@@ -284,35 +303,40 @@ class Pipeline:
             if t_next > until:
                 break
             if t_vor == t_next:
-                self._process_vor(*self.vor_queue.popleft())
+                horizon = min(t_meas[0] if t_meas else math.inf, t_step, until)
+                batch = []
+                while self.vor_queue and self.vor_queue[0][0] <= horizon:
+                    batch.append(self.vor_queue.popleft())
+                self._process_vor(batch)
             elif t_meas and t_meas[0] == t_next:
+                del self.pending[t_meas[2]]
                 self._propagate_to(t_next)
-                self._process_measurement(*t_meas)
+                self._process_measurement(t_meas[0], t_meas[1])
             else:
                 self._propagate_to(t_step)
         self._check_outage(until)
 
     def _next_measurement(self, until: float):
-        """Earliest complete (or overdue) laser measurement the INS covers."""
-        if not self.pending:
-            return None
-        key = min(self.pending)
-        t = key / 1e6
-        p = self.pending[key]
-        complete = {"range", "az"} <= p.keys()
-        if t <= until and (complete or until >= t + PAIR_WAIT_S):
-            del self.pending[key]
+        """Earliest complete (or overdue) laser measurement the INS covers, not yet consumed."""
+        while self.pending:
+            key = min(self.pending)
+            t = key / 1e6
             if self.t_filter is not None and t < self.t_filter:
-                return None  # older than the filter: too late to use
-            return t, p
+                del self.pending[key]  # older than the filter: too late to use
+                continue
+            p = self.pending[key]
+            if t <= until and ({"range", "az"} <= p.keys() or until >= t + PAIR_WAIT_S):
+                return t, p, key
+            return None
         return None
 
     def _propagate_to(self, t: float) -> None:
         dt = t - self.t_filter
         if dt <= 0:
             return
-        lat, _, _, v_n, v_e = self.ins.position_at(self.t_filter)
-        a_n, a_e = self.ins.acceleration_at(self.t_filter)
+        mid = 0.5 * (self.t_filter + t)  # A at mid-step, as in the covariance analysis
+        lat, _, _, v_n, v_e = self.ins.position_at(mid)
+        a_n, a_e = self.ins.acceleration_at(mid)
         f_n, f_e = model.specific_force(lat, v_n, v_e, a_n, a_e, self.s)
         for tr in self.tracks.values():
             tr.filt.propagate(lat, v_n, v_e, f_n, f_e, dt)
@@ -386,50 +410,61 @@ class Pipeline:
             self._notice(t, "error", f"{f.name}-state filter looks divergent (covariance not positive "
                                      f"definite or innovations {nis_sum / max(dof, 1):.1f}x too large)")
 
-    def _process_vor(self, t: float, radial: float) -> None:
-        lat, lon, alt, v_n, v_e = self.ins.position_at(t)
+    def _process_vor(self, batch: list[tuple[float, float]]) -> None:
+        """VOR samples between two filter instants share one estimate per filter, so all samples
+        of all filters go through the geometry in one vectorised call."""
+        t = np.array([b[0] for b in batch])
+        radial = np.array([b[1] for b in batch])
+        pos = np.array([self.ins.position_at(ti) for ti in t])
+        lat, lon, alt = pos[:, 0], pos[:, 1], pos[:, 2]
         if self.keep_history:
-            self.vor_samples.append(VorSample(t, radial, lat, lon, alt, v_n, v_e))
-        dt = max(t - self.t_filter, 0.0)
-        for tr in self.tracks.values():
-            x = tr.filt.full_state()[0]
-            P = tr.filt.P[0]
-            point = self._profile_point(tr, t, radial, lat, lon, alt, x, P, dt)
-            if point is not None:
-                self.events.append(point.event())
-        self._track_progress(lat, lon, alt, next(iter(self.tracks.values())))
+            self.vor_samples.extend(VorSample(*v) for v in zip(t, radial, lat, lon, alt, strict=True))
+        dt = np.maximum(t - self.t_filter, 0.0)
+        tracks = list(self.tracks.values())
+        x = np.concatenate([np.broadcast_to(tr.filt.full_state(), (len(t), model.N)) for tr in tracks])
+        P_rr = np.concatenate([position_covariance_after(tr.filt.P, dt) for tr in tracks])
+        rep = len(tracks)
+        bearing, err, sigma, ned = self._vor_errors(x, P_rr, np.tile(dt, rep), np.tile(radial, rep),
+                                                    np.tile(lat, rep), np.tile(lon, rep), np.tile(alt, rep))
+        n = len(t)
+        for j, tr in enumerate(tracks):
+            b, e, sg = bearing[j * n:(j + 1) * n], err[j * n:(j + 1) * n], sigma[j * n:(j + 1) * n]
+            b_deg = np.degrees(b)
+            idx = tr.profile.add(b_deg, e, sg)
+            counts = tr.profile.count[idx]
+            truth = None
+            if self.truth_profile is not None:
+                truth = e - self.truth_profile(b)
+                tr.true_profile_errors.extend(truth.tolist())
+                tr.truth_residual.add(b_deg, truth, sg)
+            for i in range(n):
+                self.events.append(ProfilePoint(
+                    float(t[i]), tr.filt.name, float(b_deg[i]), float(e[i]), float(sg[i]), int(idx[i]),
+                    int(counts[i]), None if truth is None else float(truth[i])).event())
+        self._track_progress(float(np.degrees(bearing[n - 1])), float(np.hypot(*ned[n - 1, :2])), ned[n - 1])
 
-    def _profile_point(self, tr: Track, t, radial, lat, lon, alt, x, P, dt) -> ProfilePoint | None:
-        """One profile point from a VOR sample and a filter estimate ``x``, ``P`` at the last
-        filter instant, carried ``dt`` seconds forward (position error grows by dv dt)."""
-        x = x.copy()
-        x[0:2] += x[2:4] * dt if len(x) == model.N else 0.0
-        F = np.eye(2, P.shape[0])
-        F[:, 2:4] = np.eye(2) * dt
-        P_rr = F @ P @ F.T
-        clat, clon, _ = model.corrected_position(x, lat, lon, alt)
-        bearing, rng = geometry.bearing_and_distance(self.station.lat, self.station.lon, self.station.alt,
-                                                     clat, clon, alt)
-        sigma = float(cal_sigma_deg(P_rr, bearing, rng))
-        err = float(calibration.vor_error_deg(radial, bearing, self.s.station.declination_deg))
-        b_deg = float(np.degrees(bearing))
-        idx = int(tr.profile.add(b_deg, err, sigma)[0])
-        true_err = None
-        if self.truth_profile is not None:
-            true_err = float(err - self.truth_profile(bearing))
-            tr.true_profile_errors.append(true_err)
-        return ProfilePoint(t, tr.filt.name, b_deg, err, sigma, idx, int(tr.profile.count[idx]), true_err)
+    def _vor_errors(self, x, P_rr, dt, radial, lat, lon, alt):
+        """VOR error and its calibration sigma, vectorised over samples.
 
-    def _track_progress(self, lat, lon, alt, tr: Track) -> None:
-        x = tr.filt.full_state()[0]
+        ``x`` (S, 20) is the estimate at the last filter instant; a sample ``dt`` later sees the
+        position error grown by dv dt; ``P_rr`` (S, 2, 2) is the position covariance at the
+        sample. Returns bearing (rad), error (deg), sigma (deg) and the NED offset from the station.
+        """
+        x = np.array(x, float)
+        x[:, 0:2] += x[:, 2:4] * dt[:, None]
         clat, clon, _ = model.corrected_position(x, lat, lon, alt)
-        b, r = geometry.bearing_and_distance(self.station.lat, self.station.lon, self.station.alt, clat, clon, alt)
-        b = float(np.degrees(b))
+        st = self.station
+        ned = geometry.ned_offset(st.lat, st.lon, st.alt, clat, clon, alt)
+        bearing = np.mod(np.arctan2(ned[:, 1], ned[:, 0]), 2 * np.pi)
+        sigma = cal_sigma_deg(P_rr, bearing, np.hypot(ned[:, 0], ned[:, 1]))
+        err = calibration.vor_error_deg(radial, bearing, self.s.station.declination_deg)
+        return bearing, err, sigma, ned
+
+    def _track_progress(self, bearing_deg: float, range_m: float, ned: np.ndarray) -> None:
         if self._last_bearing is not None:
-            self.bearing_sweep_deg += abs(calibration.wrap_deg(b - self._last_bearing))
-        self._last_bearing = b
-        self.current_bearing_deg, self.current_range_m = b, float(r)
-        ned = geometry.ned_offset(self.station.lat, self.station.lon, self.station.alt, clat, clon, alt)
+            self.bearing_sweep_deg += abs(float(calibration.wrap_deg(bearing_deg - self._last_bearing)))
+        self._last_bearing = bearing_deg
+        self.current_bearing_deg, self.current_range_m = bearing_deg, range_m
         self.corrected_ne = (float(ned[0]), float(ned[1]))
 
     def _check_outage(self, until: float) -> None:
@@ -482,22 +517,17 @@ class Pipeline:
             # filterpy's smoother reads F[k+1], Q[k+1] as the step from k to k+1
             xs, Pss, _, _ = rts_smoother(Xs, Ps, Fs, Qs)
             prof = calibration.Profile(self.s.calibration.bin_deg)
-            shadow = Track(tr.filt, prof)
-            for v in self.vor_samples:
-                k = max(int(np.searchsorted(ts, v.t, side="right")) - 1, 0)
-                x = np.zeros(model.N)
-                x[tr.filt.index] = xs[k]
-                P = Pss[k]
-                self._profile_point_smoothed(shadow, v, x, P, v.t - ts[k])
+            if self.vor_samples:
+                v = np.array([(u.t, u.radial_deg, u.lat, u.lon, u.alt) for u in self.vor_samples])
+                k = np.maximum(np.searchsorted(ts, v[:, 0], side="right") - 1, 0)
+                x = np.zeros((len(k), model.N))
+                x[:, tr.filt.index] = xs[k]
+                dt = v[:, 0] - ts[k]
+                P_rr = position_covariance_after(Pss[k], dt)
+                bearing, err, sigma, _ = self._vor_errors(x, P_rr, dt, v[:, 1], v[:, 2], v[:, 3], v[:, 4])
+                prof.add(np.degrees(bearing), err, sigma)
             out[name] = prof.table()
         return out
-
-    def _profile_point_smoothed(self, shadow: Track, v: VorSample, x, P, dt) -> None:
-        saved, self.truth_profile = self.truth_profile, None
-        try:
-            self._profile_point(shadow, v.t, v.radial_deg, v.lat, v.lon, v.alt, x, P, dt)
-        finally:
-            self.truth_profile = saved
 
 
 _HANDLERS = {

@@ -36,10 +36,16 @@ def parse_rate(text: str) -> float | None:
 
 def run(args: argparse.Namespace) -> int:
     from sim.endpoint import run_endpoint
+    from sim.faults import parse_faults
+
+    from ..link import parse_connection
 
     s = common.scenario_from(args)
     rate = parse_rate(args.rate)
+    faults = parse_faults(args.faults) if args.faults else None
+    if faults is not None and parse_connection(args.out).is_file:
+        raise UsageError("--faults: link faults apply to network outputs, not to a file")
     sent = run_endpoint(s, args.out, rate=rate, duration=args.duration, seed=args.seed,
-                        signing=common.signing_from(args), faults=args.faults, progress=common.status)
+                        signing=common.signing_from(args), faults=faults, progress=common.status)
     common.status(f"sent {sent} messages")
     return 0

@@ -1,0 +1,508 @@
+"""Monte Carlo of the calibration error (paper §4 b, Fig. 8), vectorised over runs.
+
+Two truths, one set of filters:
+
+* ``linear`` is what the paper's DARE did. The truth is a sample of the linear error model
+  (``truth.model`` dynamics, x_0 ~ N(0, P0), x_{k+1} = Phi_k x_k + w_k), drawn at the update
+  epochs through the composed transition and noise (exact in distribution), or at every 1 s
+  step as :func:`sim.truth.sample_linear_errors` does. The measurement is linear in it,
+  y_m = D_t,m x_m + w_m, with w drawn as the simulator draws its sensor noise (triangular or
+  Gaussian range noise, Gaussian resolver noise, the scenario's outliers and azimuth bias).
+  Each filter applies the gains that :func:`vorcal_link.analysis.filter_covariance` stored on
+  its own model, so P and K are shared by all runs and only x_hat carries the run axis:
+
+      x_hat <- Phi_m x_hat,        x_hat <- x_hat + K_m (y_m - D_f,m x_hat)
+
+  with Phi_m the filter's 1 s transitions composed over the 30 s between updates (the Monte
+  Carlo reports at updates only). The filter error is e = S x - x_hat, S the state selection.
+  The innovation gate works as in the live filter; a run that gates a component leaves the
+  shared gains and carries its own covariance from then on (:func:`linear_filter`).
+* ``nonlinear``: :func:`sim.sortie.simulate` flies a mechanised INS and reads the sensors from
+  the true geometry; :class:`vorcal_link.estimator.ErrorStateFilter` (the live EKF, batched over
+  runs) processes the real readings at the INS-indicated positions. Its propagation uses the
+  filter's model along the trajectory's kinematics (shared by all runs); the error is again
+  e = x_true - x_hat on the filter's states.
+
+The estimated position is the INS one less x_hat, so e on (dr_N, dr_E) is the error of the
+corrected position (computed - true). Its cross-range part over the horizontal range is the
+error of the reference bearing, i.e. the calibration error, signed like a bearing:
+
+    err = (-sin psi e_N + cos psi e_E) / rho        (rad, reported in degrees)
+
+Consistency: NEES = e^T P^-1 e with the filter's own P (claimed), per run and epoch. For N runs
+the run-average of a consistent filter satisfies N NEES_bar ~ chi2(N dof), which gives two-sided
+99 % bounds for each epoch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import partial
+
+import numpy as np
+from scipy.stats import chi2
+
+from vorcal_link import analysis, kalman, model
+from vorcal_link.analysis import FilterResult
+from vorcal_link.config import Scenario
+from vorcal_link.estimator import ErrorStateFilter
+from vorcal_link.filters import (
+    DESIGNS,
+    FilterDesign,
+    ModelSeries,
+    filter_series,
+    full_series,
+    gain_mask,
+    state_selection,
+)
+from vorcal_link.trajectory import Trajectory
+
+from . import sensors
+from .sortie import SortieData, simulate
+from .trajectory import generate
+from .truth import psd_sqrt, sample_linear_errors
+
+CHUNK_RUNS = 500
+"""Runs drawn at a time: a simulated sortie (nonlinear truth, or the linear truth at every step)
+holds every 1 s step (K x 20 per run and more), about 180 MB for 500 runs of two circuits.
+Chunks draw one after another from the same rng, so a seed gives one answer for a given number
+of runs."""
+
+Progress = Callable[[float, str], None]
+DIVERGED_NEES = float(chi2.ppf(1 - 1e-6, 2))
+
+
+@dataclass
+class McResult:
+    """Monte-Carlo statistics of one filter at its update epochs (M of them).
+
+    ``*_prior`` is just before the update at an epoch, ``*_post`` just after. The covariance
+    sigmas come from :func:`vorcal_link.analysis.analyse` on the same scenario: ``claimed`` is the
+    filter's own P, ``true`` the augmented-state covariance against the truth model.
+    """
+
+    name: str
+    truth: str
+    n: int  # states the filter carries (dof of the full NEES)
+    epochs: np.ndarray  # (M,) trajectory step of each update
+    t: np.ndarray  # (M,) s
+    bearing_deg: np.ndarray  # (M,) true bearing of the aircraft from the station
+    ground_range_m: np.ndarray  # (M,) horizontal range
+    circuits: np.ndarray  # (M,) bearing swept / 360
+    err_prior_deg: np.ndarray  # (runs, M) signed calibration error
+    err_post_deg: np.ndarray
+    pos_err_prior_m: np.ndarray  # (runs, M, 2) error of the corrected position, N and E
+    pos_err_post_m: np.ndarray
+    nees_pos_prior: np.ndarray  # (runs, M) 2-dof position NEES
+    nees_pos_post: np.ndarray
+    nees_full_prior: np.ndarray  # (runs, M) n-dof NEES of all filter states
+    nees_full_post: np.ndarray
+    cov_claimed_prior_deg: np.ndarray  # (M,) covariance-analysis calibration sigma
+    cov_claimed_post_deg: np.ndarray
+    cov_true_prior_deg: np.ndarray
+    cov_true_post_deg: np.ndarray
+    pos_sigma_claimed_prior_m: np.ndarray  # (M, 2) sigma of dr_N, dr_E
+    pos_sigma_claimed_post_m: np.ndarray
+    pos_sigma_true_prior_m: np.ndarray
+    pos_sigma_true_post_m: np.ndarray
+    gated: np.ndarray  # (M, 3) rejected components (range, azimuth, elevation), summed over runs
+
+    @property
+    def runs(self) -> int:
+        return self.err_prior_deg.shape[0]
+
+    @property
+    def mean_prior_deg(self) -> np.ndarray:
+        return self.err_prior_deg.mean(axis=0)
+
+    @property
+    def mean_post_deg(self) -> np.ndarray:
+        return self.err_post_deg.mean(axis=0)
+
+    @property
+    def std_prior_deg(self) -> np.ndarray:
+        return self.err_prior_deg.std(axis=0, ddof=1)
+
+    @property
+    def std_post_deg(self) -> np.ndarray:
+        return self.err_post_deg.std(axis=0, ddof=1)
+
+    @property
+    def diverged(self) -> np.ndarray:
+        """(runs,) bool: runs whose position error after some update (from the second on) is far
+        outside the filter's own covariance, NEES_pos > chi2(2) at 1 - 1e-6 (27.6): a consistent
+        filter does this once in a million updates, a filter that locked on a wrong fix always."""
+        return (self.nees_pos_post[:, 1:] > DIVERGED_NEES).any(axis=1)
+
+    @property
+    def std_post_kept_deg(self) -> np.ndarray:
+        """(M,) sample sigma after the update over the runs that did not diverge."""
+        keep = ~self.diverged
+        return self.err_post_deg[keep].std(axis=0, ddof=1) if keep.sum() > 1 else np.full(len(self.t), np.nan)
+
+    def mean_nees(self, which: str = "pos_post") -> np.ndarray:
+        """(M,) run-average NEES; ``which`` is pos_prior, pos_post, full_prior or full_post."""
+        return getattr(self, f"nees_{which}").mean(axis=0)
+
+    def dof(self, which: str) -> int:
+        return 2 if which.startswith("pos") else self.n
+
+    def nees_bounds(self, which: str = "pos_post", p: float = 0.99) -> tuple[float, float]:
+        return nees_bounds(self.runs, self.dof(which), p)
+
+    def nees_inside(self, which: str = "pos_post", p: float = 0.99) -> np.ndarray:
+        """(M,) bool: the run-average NEES lies inside its two-sided bounds."""
+        lo, hi = self.nees_bounds(which, p)
+        m = self.mean_nees(which)
+        return (m >= lo) & (m <= hi)
+
+    def fraction_inside(self, which: str = "pos_post", p: float = 0.99) -> float:
+        return float(self.nees_inside(which, p).mean())
+
+
+def nees_bounds(runs: int, dof: int, p: float = 0.99) -> tuple[float, float]:
+    """Two-sided ``p`` bounds on the average of ``runs`` independent chi2(dof) values:
+    N NEES_bar ~ chi2(N dof), so the bounds are chi2 quantiles over N."""
+    lo, hi = chi2.ppf([(1 - p) / 2, (1 + p) / 2], runs * dof)
+    return float(lo / runs), float(hi / runs)
+
+
+def nees(e: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """e^T P^-1 e for e (..., n) and P (..., n, n) broadcastable against it.
+
+    P spans many orders of magnitude (3 km position, 1e-7 rad/s drifts), so it is scaled to a
+    correlation matrix first: with d = sqrt(diag P), C = P / (d d^T) = L L^T and
+    e^T P^-1 e = |L^-1 (e / d)|^2; L^-1 is formed once per covariance, so a covariance shared
+    by all runs costs one small inverse. A C that is not positive definite falls back to its
+    pseudo-inverse.
+    """
+    d = np.sqrt(np.diagonal(P, axis1=-2, axis2=-1))
+    C = P / (d[..., :, None] * d[..., None, :])
+    z = e / d
+    try:
+        L = np.linalg.cholesky(C)
+    except np.linalg.LinAlgError:
+        lam, V = np.linalg.eigh(C)
+        inv = np.where(lam > 1e-12 * lam.max(axis=-1, keepdims=True), 1 / lam, 0.0)
+        u = np.einsum("...ji,...j->...i", V, z)
+        return np.sum(inv * u**2, axis=-1)
+    W = np.linalg.inv(L)  # once per covariance, not per error vector
+    return np.sum(np.einsum("...ij,...j->...i", W, z) ** 2, axis=-1)
+
+
+def calibration_error_deg(e_pos: np.ndarray, bearing: np.ndarray, ground_range: np.ndarray) -> np.ndarray:
+    """Signed bearing error (deg) of a position error e_pos (..., M, 2) = (e_N, e_E):
+    (-sin psi e_N + cos psi e_E) / rho, psi the true bearing (rad), rho the horizontal range."""
+    cross = -np.sin(bearing) * e_pos[..., 0] + np.cos(bearing) * e_pos[..., 1]
+    return np.degrees(cross / ground_range)
+
+
+def interval_transitions(Phi: np.ndarray, Qd: np.ndarray, epochs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Transition and process noise (M, n, n) from the previous update (step 0 for the first)
+    to each update step, composed from the per-step Phi_k, Qd_k (loop over time, shared):
+
+        Phi_m = Phi_{k_m - 1} ... Phi_{k_{m-1}},   Q <- Phi_k Q Phi_k^T + Qd_k step by step.
+    """
+    n = Phi.shape[-1]
+    out_Phi, out_Q = np.empty((len(epochs), n, n)), np.empty((len(epochs), n, n))
+    prev = 0
+    for m, k in enumerate(epochs):
+        F, Q = np.eye(n), np.zeros((n, n))
+        for j in range(prev, k):
+            F = Phi[j] @ F
+            Q = Phi[j] @ Q @ Phi[j].T + Qd[j]
+        out_Phi[m], out_Q[m] = F, 0.5 * (Q + Q.T)
+        prev = k
+    return out_Phi, out_Q
+
+
+def sensor_noise(s: Scenario, shape: tuple[int, ...], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Measurement noise w (shape + (3,)) as :func:`sim.sortie.simulate` draws it, in its order:
+    range noise (``sensors.range_noise`` shape), outlier flags (short by ``faults.outlier_short_m``),
+    then resolver azimuth (plus ``sensors.azimuth_bias_rad``) and elevation noise. Also the flags."""
+    sn, f = s.sensors, s.faults
+    rng_noise = sensors.range_noise(rng, s, shape)
+    outlier = rng.random(shape) < f.outlier_fraction
+    az = sn.azimuth_bias_rad + rng.normal(0.0, sn.azimuth_sigma_rad, shape)
+    el = rng.normal(0.0, sn.elevation_sigma_rad, shape)
+    return np.stack([rng_noise - f.outlier_short_m * outlier, az, el], axis=-1), outlier
+
+
+def sample_linear_at_epochs(series: ModelSeries, epochs: np.ndarray, runs: int,
+                            rng: np.random.Generator) -> np.ndarray:
+    """Linear-model truth (runs, M, 20) at the update epochs only, exactly in distribution.
+
+    x_0 ~ N(0, P0) and x_{k+1} = Phi_k x_k + w_k, w_k ~ N(0, Qd_k), composed over the steps
+    between updates: x_m = Phi_m x_{m-1} + v_m with v_m ~ N(0, Q_m) from
+    :func:`interval_transitions`. The joint distribution at the epochs is the one of the
+    step-by-step path (:func:`sim.truth.sample_linear_errors`), for M draws instead of K.
+    """
+    Phi, Q = interval_transitions(series.Phi, series.Qd, epochs)
+    L = psd_sqrt(Q)
+    x = rng.standard_normal((runs, model.N)) @ psd_sqrt(series.P0).T
+    w = rng.standard_normal((len(epochs), runs, model.N))
+    out = np.empty((runs, len(epochs), model.N))
+    for m in range(len(epochs)):
+        x = x @ Phi[m].T + w[m] @ L[m].T
+        out[:, m] = x
+    return out
+
+
+def linear_sortie(s: Scenario, traj: Trajectory, epochs: np.ndarray, runs: int, rng: np.random.Generator,
+                  sampling: str = "epochs", series: ModelSeries | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Linear truth at the update epochs x (runs, M, 20) and measurements y = D_t x + w (runs, M, 3).
+
+    ``series`` is the truth model along ``traj`` (default ``full_series`` with ``truth.model``).
+    ``sampling`` = ``epochs`` draws the truth at the epochs only (:func:`sample_linear_at_epochs`);
+    ``steps`` takes the simulator's path at every filter step
+    (:func:`sim.truth.sample_linear_errors`), the same distribution at 30 times the draws.
+    """
+    series = full_series(s, traj, s.truth.model) if series is None else series
+    if sampling == "epochs":
+        x = sample_linear_at_epochs(series, epochs, runs, rng)
+    elif sampling == "steps":
+        x = sample_linear_errors(s, traj, runs, rng)[:, epochs]
+    else:
+        raise ValueError(f"unknown truth sampling {sampling!r} (epochs or steps)")
+    w, _ = sensor_noise(s, (runs, len(epochs)), rng)
+    return x, np.einsum("mij,rmj->rmi", series.D[epochs], x) + w
+
+
+@dataclass
+class LinearRun:
+    """x_hat of every run before and after each update, and the runs that left the shared gains.
+
+    ``own[m]`` = (runs, P_prior, P_post) at epoch m for the runs that carry their own covariance
+    from their first gated component on; all other runs have the shared covariance.
+    """
+
+    x_prior: np.ndarray  # (runs, M, n)
+    x_post: np.ndarray
+    accepted: np.ndarray  # (runs, M, 3)
+    own: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def linear_filter(y: np.ndarray, Phi: np.ndarray, Qd: np.ndarray, D: np.ndarray, R: np.ndarray,
+                  P_prior: np.ndarray, gains: np.ndarray, threshold: float = np.inf,
+                  mask: np.ndarray | None = None) -> LinearRun:
+    """Fixed-gain filter on measurements y (runs, M, 3), all runs at once.
+
+    ``Phi``, ``Qd`` (M, n, n) are the interval transitions, ``D`` (M, 3, n), ``R`` (M, 3, 3) the
+    filter's measurement model, ``P_prior`` (M, n, n) its prior covariance and ``gains``
+    (M, n, 3) the stored gains, so a run is x <- Phi x, x <- x + K (y - D x).
+
+    Gating as in the live filter: a component with nu_i^2 / S_ii > ``threshold`` is dropped. A
+    dropped component changes the gain and so that run's covariance; from then on the run
+    carries its own P (predict Phi P Phi^T + Q, gain from its P with the rejected rows of D
+    zeroed, Joseph update), vectorised over the runs that have left the shared gains. Without
+    this a falsely rejected first range (3 km prior) would leave a run far outside the shared P
+    and the gate would then reject everything it sees.
+    """
+    runs, M = y.shape[:2]
+    n = Phi.shape[-1]
+    x = np.zeros((runs, n))
+    x_prior, x_post = np.empty((runs, M, n)), np.empty((runs, M, n))
+    accepted = np.ones((runs, M, 3), bool)
+    idx, P = np.zeros(0, int), np.zeros((0, n, n))  # runs with their own covariance
+    own = []
+    for m in range(M):
+        x = x @ Phi[m].T
+        P = Phi[m] @ P @ Phi[m].T + Qd[m]
+        x_prior[:, m] = x
+        nu = y[:, m] - x @ D[m].T
+        if np.isfinite(threshold):
+            _, S = kalman.gain(P_prior[m], D[m], R[m])
+            accepted[:, m] = nu**2 / np.diagonal(S) <= threshold
+            if idx.size:
+                _, S_own = kalman.gain(P, D[m], R[m])
+                accepted[idx, m] = nu[idx] ** 2 / np.diagonal(S_own, axis1=-2, axis2=-1) <= threshold
+            leave = ~accepted[:, m].all(axis=-1)
+            leave[idx] = False
+            if leave.any():
+                new = np.flatnonzero(leave)
+                idx = np.concatenate([idx, new])
+                P = np.concatenate([P, np.broadcast_to(P_prior[m], (len(new), n, n))])
+        x = x + nu @ gains[m].T
+        P_before = P
+        if idx.size:
+            acc = accepted[idx, m]
+            Dm = D[m] * acc[:, :, None]
+            K, _ = kalman.gain(P, Dm, R[m])
+            if mask is not None:
+                K = K * mask[:, None]
+            x[idx] = x_prior[idx, m] + np.einsum("rij,rj->ri", K, nu[idx] * acc)
+            P = kalman.joseph(P, K, Dm, R[m])
+        x_post[:, m] = x
+        own.append((idx.copy(), P_before, P))
+    return LinearRun(x_prior, x_post, accepted, own)
+
+
+def nonlinear_filter(s: Scenario, design: FilterDesign, data: SortieData, Phi: np.ndarray, Qd: np.ndarray,
+                     progress: Callable[[int], None] | None = None,
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run the live EKF (:class:`ErrorStateFilter`, all runs at once) on a simulated sortie.
+
+    ``Phi``, ``Qd`` (M, n, n) are the filter's interval transitions along the trajectory; the
+    updates use the real readings ``data.z`` at the INS-indicated positions. Returns x_hat prior
+    and post (runs, M, n), the filter's P prior and post (runs, M, n, n) and the accepted mask.
+    """
+    runs, M = data.runs, len(data.epochs)
+    f = ErrorStateFilter(s, design, runs=runs)
+    n = f.n
+    x_prior, x_post = np.empty((runs, M, n)), np.empty((runs, M, n))
+    P_prior, P_post = np.empty((runs, M, n, n)), np.empty((runs, M, n, n))
+    accepted = np.empty((runs, M, 3), bool)
+    z = data.z
+    for m, k in enumerate(data.epochs):
+        f.propagate_with(Phi[m], Qd[m])
+        f.flush()
+        x_prior[:, m], P_prior[:, m] = f.x, f.P
+        accepted[:, m] = f.update(z[:, m], data.lat[:, k], data.lon[:, k], data.alt[:, k])
+        x_post[:, m], P_post[:, m] = f.x, f.P
+        if progress is not None:
+            progress(m + 1)
+    return x_prior, x_post, P_prior, P_post, accepted
+
+
+@dataclass
+class _Setup:
+    """What every chunk shares: the schedule, the geometry and, per filter, its model."""
+
+    traj: Trajectory
+    epochs: np.ndarray
+    bearing: np.ndarray
+    ground_range: np.ndarray
+    circuits: np.ndarray
+    truth: ModelSeries | None  # the linear truth model along the trajectory
+    filters: dict[str, dict]
+
+
+def _setup(s: Scenario, designs: list[FilterDesign], kind: str) -> tuple[_Setup, dict[str, FilterResult]]:
+    traj = generate(s, s.filter.step_s)
+    measured = analysis.measurement_schedule(s, traj)
+    epochs = np.flatnonzero(measured)
+    bearing, rho = traj.bearing_from(model.Station.from_scenario(s))
+    cov = analysis.analyse(s, traj, designs)
+    per = {}
+    for d in designs:
+        fs = filter_series(s, traj, d)
+        Phi, Qd = interval_transitions(fs.Phi, fs.Qd, epochs)
+        claimed = cov[d.name].claimed
+        per[d.name] = {
+            "design": d, "Phi": Phi, "Qd": Qd, "D": fs.D[epochs], "R": fs.R[epochs],
+            "P_prior": claimed.prior[epochs], "P_post": claimed.post[epochs],
+            "gains": np.stack([claimed.gains[k] for k in epochs]), "S": state_selection(s, d),
+            "mask": gain_mask(s, d),
+        }
+    truth = full_series(s, traj, s.truth.model) if kind == "linear" else None
+    circuits = analysis.bearing_progress(s, traj)[epochs] / 360.0
+    return _Setup(traj, epochs, bearing[epochs], rho[epochs], circuits, truth, per), cov
+
+
+def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = None,
+                   designs: list[FilterDesign] | None = None, rng: np.random.Generator | None = None,
+                   progress: Progress | None = None, sampling: str = "epochs") -> dict[str, McResult]:
+    """Monte Carlo of ``runs`` (default ``sim.runs``) sorties for each design (default all).
+
+    ``truth`` is ``linear`` (fixed gains on the linear error model, as the paper's DARE) or
+    ``nonlinear`` (the live EKF on a mechanised INS and simulated sensors); default
+    ``truth.ins``. All designs see the same draws. ``rng`` defaults to
+    ``np.random.default_rng(sim.seed)``; ``progress(fraction, what)`` is called as work is done.
+    ``sampling`` chooses how the linear truth is drawn (see :func:`linear_sortie`).
+    """
+    runs = s.sim.runs if runs is None else int(runs)
+    kind = truth or s.truth.ins
+    if kind not in ("linear", "nonlinear"):
+        raise ValueError(f"unknown truth {kind!r} (linear or nonlinear)")
+    if runs < 2:
+        raise ValueError("a Monte Carlo needs at least 2 runs")
+    designs = designs or list(DESIGNS.values())
+    rng = np.random.default_rng(s.sim.seed) if rng is None else rng
+    report = progress or (lambda fraction, what: None)
+    report(0.0, "covariance analysis")
+    setup, cov = _setup(s, designs, kind)
+    M = len(setup.epochs)
+    threshold = kalman.gate_threshold(s.filter.gate_probability)
+    acc = {d.name: _Accumulator(runs, M, setup.filters[d.name]["S"].shape[0]) for d in designs}
+    chunks = [(a, min(a + CHUNK_RUNS, runs)) for a in range(0, runs, CHUNK_RUNS)]
+    units = len(chunks) * (1 + len(designs))  # truth + one per filter, per chunk
+    done = 0
+
+    def tick(what: str, part: float = 1.0) -> None:
+        report(min((done + part) / units, 1.0), what)
+
+    for a, b in chunks:
+        tick(f"runs {a + 1}-{b}: truth", 0.0)
+        if kind == "linear":
+            x, y = linear_sortie(s, setup.traj, setup.epochs, b - a, rng, sampling, setup.truth)
+        else:
+            data = simulate(s, b - a, rng, truth="nonlinear")
+            x = data.x_true[:, setup.epochs]
+        done += 1
+        for d in designs:
+            f = setup.filters[d.name]
+            tick(f"runs {a + 1}-{b}: {d.name}-state filter", 0.0)
+            truth_f = x @ f["S"].T  # (runs, M, n) truth on the filter's states
+            if kind == "linear":
+                lr = linear_filter(y, f["Phi"], f["Qd"], f["D"], f["R"], f["P_prior"], f["gains"], threshold,
+                                   f["mask"])
+                acc[d.name].add(a, truth_f - lr.x_prior, truth_f - lr.x_post, f["P_prior"], f["P_post"],
+                                ~lr.accepted, lr.own)
+            else:
+                what = f"runs {a + 1}-{b}: {d.name}-state filter"
+                xp, xq, Pp, Pq, ok = nonlinear_filter(s, d, data, f["Phi"], f["Qd"],
+                                                      partial(lambda m, w: tick(w, m / M), w=what))
+                acc[d.name].add(a, truth_f - xp, truth_f - xq, Pp, Pq, ~ok)
+            done += 1
+    tick("done", 0.0)
+    return {d.name: acc[d.name].result(d.name, kind, setup, cov[d.name]) for d in designs}
+
+
+class _Accumulator:
+    """Per-run arrays of one filter, filled chunk by chunk."""
+
+    def __init__(self, runs: int, M: int, n: int):
+        self.n = n
+        self.e = {w: np.empty((runs, M, 2)) for w in ("prior", "post")}
+        self.nees = {f"{a}_{w}": np.empty((runs, M)) for a in ("pos", "full") for w in ("prior", "post")}
+        self.gated = np.zeros((M, 3), int)
+
+    def add(self, start: int, e_prior, e_post, P_prior, P_post, rejected, own=None) -> None:
+        """Errors e (runs, M, n) of runs start.. with covariance P shared (M, n, n) or per run
+        (runs, M, n, n); ``own[m]`` = (runs, P_prior, P_post) overrides the shared one at epoch m."""
+        rows = slice(start, start + e_prior.shape[0])
+        for w, e, P in (("prior", e_prior, P_prior), ("post", e_post, P_post)):
+            self.e[w][rows] = e[..., :2]
+            self.nees[f"pos_{w}"][rows] = nees(e[..., :2], P[..., :2, :2])
+            self.nees[f"full_{w}"][rows] = nees(e, P)
+        for m, (idx, Pp, Pq) in enumerate(own or []):
+            if idx.size:
+                for w, e, P in (("prior", e_prior, Pp), ("post", e_post, Pq)):
+                    self.nees[f"pos_{w}"][start + idx, m] = nees(e[idx, m, :2], P[:, :2, :2])
+                    self.nees[f"full_{w}"][start + idx, m] = nees(e[idx, m], P)
+        self.gated += rejected.sum(axis=0)
+
+    def result(self, name: str, kind: str, st: _Setup, r: FilterResult) -> McResult:
+        k = st.epochs
+
+        def pos_sigma(run: analysis.CovarianceRun, w: str) -> np.ndarray:
+            P = getattr(run, w)[k]
+            return np.sqrt(np.stack([P[:, 0, 0], P[:, 1, 1]], axis=-1))
+
+        return McResult(
+            name=name, truth=kind, n=self.n, epochs=k, t=st.traj.t[k], bearing_deg=np.degrees(st.bearing),
+            ground_range_m=st.ground_range, circuits=st.circuits,
+            err_prior_deg=calibration_error_deg(self.e["prior"], st.bearing, st.ground_range),
+            err_post_deg=calibration_error_deg(self.e["post"], st.bearing, st.ground_range),
+            pos_err_prior_m=self.e["prior"], pos_err_post_m=self.e["post"],
+            nees_pos_prior=self.nees["pos_prior"], nees_pos_post=self.nees["pos_post"],
+            nees_full_prior=self.nees["full_prior"], nees_full_post=self.nees["full_post"],
+            cov_claimed_prior_deg=r.cal_sigma_prior_deg[k], cov_claimed_post_deg=r.cal_sigma_post_deg[k],
+            cov_true_prior_deg=r.cal_sigma_true_prior_deg[k], cov_true_post_deg=r.cal_sigma_true_post_deg[k],
+            pos_sigma_claimed_prior_m=pos_sigma(r.claimed, "prior"),
+            pos_sigma_claimed_post_m=pos_sigma(r.claimed, "post"),
+            pos_sigma_true_prior_m=pos_sigma(r.true, "prior"),
+            pos_sigma_true_post_m=pos_sigma(r.true, "post"),
+            gated=self.gated,
+        )  # fmt: skip

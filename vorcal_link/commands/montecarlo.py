@@ -1,0 +1,200 @@
+"""``vorcal montecarlo``: Monte-Carlo calibration error against the covariance analysis (Fig. 8)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import TextIO
+
+import numpy as np
+
+from .. import analysis, report
+from ..errors import UsageError
+from ..filters import parse_filters
+from . import common
+
+HELP = "Monte Carlo of the calibration error (linear or nonlinear truth) against the covariance analysis"
+CIRCUITS = (1.0, 1.5, 2.0)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    common.add_scenario_options(p)
+    p.add_argument("--runs", type=int, metavar="N", help="Monte-Carlo runs (default: sim.runs of the scenario)")
+    p.add_argument("--truth", choices=("linear", "nonlinear"),
+                   help="linear error model with stored gains (the paper's DARE), or a nonlinear INS and "
+                        "the live EKF (default: truth.ins of the scenario)")
+    p.add_argument("--filter", default="20,12,10", help="filters to run (default 20,12,10)")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: montecarlo-out)")
+    p.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+
+
+class ProgressBar:
+    """A text bar on ``stream``: redrawn in place on a terminal, a few plain lines otherwise."""
+
+    def __init__(self, stream: TextIO | None = None, width: int = 30, lines: int = 4):
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.width, self.lines = width, lines
+        self.next_line = 0.0
+        self.last = ""
+
+    def __call__(self, fraction: float, what: str) -> None:
+        fraction = min(max(fraction, 0.0), 1.0)
+        if self.tty:
+            full = int(round(fraction * self.width))
+            text = f"\r[{'#' * full}{'.' * (self.width - full)}] {100 * fraction:3.0f}%  {what}"
+            pad = max(len(self.last) - len(text), 0)
+            self.stream.write(text + " " * pad)
+            self.stream.flush()
+            self.last = text
+        elif fraction >= self.next_line - 1e-12:
+            print(f"montecarlo: {100 * fraction:3.0f}%  {what}", file=self.stream, flush=True)
+            self.next_line = (np.floor(fraction * self.lines + 1e-9) + 1) / self.lines
+
+    def close(self) -> None:
+        if self.tty and self.last:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.montecarlo import run_montecarlo
+    from sim.trajectory import generate
+
+    s = common.scenario_from(args)
+    runs = s.sim.runs if args.runs is None else args.runs
+    if runs < 2:
+        raise UsageError(f"--runs: a Monte Carlo needs at least 2 runs, got {runs}")
+    truth = args.truth or s.truth.ins
+    designs = parse_filters(args.filter)
+    out = common.out_dir(args.out, "montecarlo-out")
+    bar = ProgressBar()
+    try:
+        results = run_montecarlo(s, runs, truth, designs, progress=bar)
+    finally:
+        bar.close()
+    traj = generate(s, s.filter.step_s)
+    rows = summary_rows(s, traj, results)
+    write_outputs(results, out)
+    doc = {"scenario": s.to_dict(), "runs": runs, "truth": truth, "seed": s.sim.seed,
+           "circuits": list(CIRCUITS), "summary": rows,
+           "filters": {name: result_arrays(r) for name, r in results.items()}}
+    if args.json:
+        print(report.dumps(doc))
+    else:
+        print(format_summary(rows, runs, truth))
+        print(f"\nwrote CSV and PNG files to {out}/", file=sys.stderr)
+    return 0
+
+
+def result_arrays(r) -> dict[str, np.ndarray]:
+    """The per-epoch columns of one filter: MC statistics, covariance sigma, NEES and bounds."""
+    M = len(r.t)
+    cols = {
+        "t_s": r.t, "bearing_deg": r.bearing_deg, "circuits": r.circuits,
+        "mc_mean_prior_deg": r.mean_prior_deg, "mc_std_prior_deg": r.std_prior_deg,
+        "mc_mean_post_deg": r.mean_post_deg, "mc_std_post_deg": r.std_post_deg,
+        "mc_std_post_kept_deg": r.std_post_kept_deg,
+        "cov_claimed_prior_deg": r.cov_claimed_prior_deg, "cov_claimed_post_deg": r.cov_claimed_post_deg,
+        "cov_true_prior_deg": r.cov_true_prior_deg, "cov_true_post_deg": r.cov_true_post_deg,
+    }
+    for which in ("pos_prior", "pos_post", "full_prior", "full_post"):
+        cols[f"nees_{which}"] = r.mean_nees(which)
+    for kind in ("pos", "full"):
+        lo, hi = r.nees_bounds(f"{kind}_post")
+        cols[f"nees_{kind}_lo"], cols[f"nees_{kind}_hi"] = np.full(M, lo), np.full(M, hi)
+    for j, name in enumerate(("range", "azimuth", "elevation")):
+        cols[f"gated_{name}"] = r.gated[:, j]
+    return cols
+
+
+def summary_rows(s, traj, results) -> list[dict]:
+    """MC and covariance sigma at the last update at or before 1, 1.5 and 2 circuits, with the
+    fraction of update epochs whose run-average NEES (after the update) is inside its bounds."""
+    steps = analysis.at_circuits(s, traj, list(CIRCUITS))
+    rows = []
+    for name, r in results.items():
+        for c, k in zip(CIRCUITS, steps, strict=True):
+            m = int(np.searchsorted(r.epochs, k))
+            if m >= len(r.epochs) or r.epochs[m] != k or r.circuits[m] < c - 0.25:
+                continue  # the sortie is shorter than c circuits
+            rows.append({
+                "filter": name, "circuits": c, "t_s": float(r.t[m]), "bearing_deg": float(r.bearing_deg[m]),
+                "mc_std_prior_deg": float(r.std_prior_deg[m]), "mc_std_post_deg": float(r.std_post_deg[m]),
+                "mc_mean_post_deg": float(r.mean_post_deg[m]),
+                "mc_std_post_kept_deg": float(r.std_post_kept_deg[m]),
+                "cov_true_prior_deg": float(r.cov_true_prior_deg[m]),
+                "cov_true_post_deg": float(r.cov_true_post_deg[m]),
+                "cov_claimed_post_deg": float(r.cov_claimed_post_deg[m]),
+                "nees_pos_inside": r.fraction_inside("pos_post"),
+                "nees_full_inside": r.fraction_inside("full_post"),
+                "gated": int(r.gated.sum()), "diverged": int(r.diverged.sum()),
+            })
+    return rows
+
+
+def format_summary(rows: list[dict], runs: int, truth: str, markdown: bool = False) -> str:
+    """sigma_cal (deg) after the update: MC / covariance (true), per circuit count."""
+    filters = list(dict.fromkeys(r["filter"] for r in rows))
+    circuits = list(dict.fromkeys(r["circuits"] for r in rows))
+    header = ["filter"] + [f"{c:g} circ. MC / cov" for c in circuits]
+    header += ["NEES in 99% (pos / full)", "gated", "diverged"]
+    table = []
+    for f in filters:
+        mine = [r for r in rows if r["filter"] == f]
+        cells = [f"{r['mc_std_post_deg']:.3f} / {r['cov_true_post_deg']:.3f}" for r in mine]
+        first = mine[0]
+        table.append([f"{f}-state"] + cells + [
+            f"{first['nees_pos_inside']:.2f} / {first['nees_full_inside']:.2f}", str(first["gated"]),
+            str(first["diverged"])])
+    title = f"calibration sigma after update (deg), {runs} runs, {truth} truth"
+    text = title + "\n" + (report.markdown_table if markdown else report.text_table)(header, table)
+    if any(r["diverged"] for r in rows):
+        kept = "; ".join(
+            f"{f}-state " + ", ".join(f"{r['mc_std_post_kept_deg']:.3f}" for r in rows if r["filter"] == f)
+            for f in filters)
+        text += f"\nMC sigma without the diverged runs: {kept}"
+    return text
+
+
+def write_outputs(results, out) -> None:
+    for name, r in results.items():
+        report.write_csv(out / f"montecarlo_{name}.csv", result_arrays(r))
+    plot_montecarlo(results, out / "montecarlo.png")
+
+
+def plot_montecarlo(results, path) -> None:
+    """The paper's Fig. 8: MC sigma of the calibration error by bearing (x before, o after the
+    update) against the covariance sigma (lines: true, dotted: claimed), one panel per filter."""
+    plt = report.pyplot()
+    fig, axes = plt.subplots(len(results), 1, figsize=(9, 3.2 * len(results)), squeeze=False)
+    for ax, (name, r) in zip(axes[:, 0], results.items(), strict=True):
+        x = 360.0 * r.circuits
+        ax.plot(x, r.cov_true_prior_deg, "-", color="C0", lw=1, label="covariance, before update")
+        ax.plot(x, r.cov_true_post_deg, "-", color="C1", lw=1, label="covariance, after update")
+        ax.plot(x, r.cov_claimed_post_deg, ":", color="C1", lw=1, label="claimed by the filter, after")
+        ax.plot(x, r.std_prior_deg, "x", color="C0", label="Monte Carlo, before update")
+        ax.plot(x, r.std_post_deg, "o", mfc="none", color="C1", label="Monte Carlo, after update")
+        top = 1.3 * max(np.percentile(r.cov_true_prior_deg, 90), np.percentile(r.std_prior_deg, 90))
+        ticks, labels = compass_ticks(r.bearing_deg, x)
+        ax.set_xticks(ticks, labels)
+        ax.set(ylabel="sigma (deg)", ylim=(0, top), xlim=(0, max(x[-1], 90.0)),
+               title=f"{name}-state filter, {r.runs} runs, {r.truth} truth")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, ncol=3, loc="lower left")
+    axes[-1, 0].set_xlabel("aircraft position from the station (bearing)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def compass_ticks(bearing_deg: np.ndarray, swept_deg: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Positions along the swept-bearing axis where the aircraft passes N, E, S and W of the
+    station, and their labels (either direction of circling)."""
+    unwrapped = np.degrees(np.unwrap(np.radians(bearing_deg)))
+    sign = 1.0 if unwrapped[-1] >= unwrapped[0] else -1.0
+    start = unwrapped[0] - sign * swept_deg[0]
+    first = (-sign * start) % 90.0
+    ticks = np.arange(first, swept_deg[-1] + 1e-6, 90.0)
+    names = ("N", "E", "S", "W")
+    return ticks, [names[int(round((start + sign * t) / 90.0)) % 4] for t in ticks]

@@ -1,0 +1,89 @@
+"""``vorcal tui``: the terminal dashboard on a live link or a replayed log."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from typing import Any
+
+from .. import link
+from ..config import Scenario
+from ..errors import UsageError
+from ..filters import parse_filters
+from ..gateway import Gateway
+from . import common
+
+HELP = "terminal dashboard: live VOR error profile, filters side by side, link health (live link or log)"
+LOG_REPLAY_RATE = 20.0  # x real time: a 2-circuit sortie replays in about a minute, bins visibly filling
+DEFAULT_OUT = "vorcal-reports"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", required=True, metavar="URL",
+                   help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, DEVICE,BAUD, "
+                        "or a .tlog/.mcap file to replay")
+    common.add_scenario_options(p)
+    p.add_argument("--filter", default="20,12,10", help="filters to run side by side (default 20,12,10)")
+    p.add_argument("--record", metavar="FILE.mcap", help="record everything to MCAP from the start")
+    common.add_signing_options(p)
+    p.add_argument("--replay-rate", metavar="X",
+                   help=f"a log replays at X times real time, or 'max' for as fast as possible "
+                        f"(default {LOG_REPLAY_RATE:g})")
+    p.add_argument("--salvage", action="store_true", help="replay every complete record of a damaged log")
+    p.add_argument("--sim-truth", action="store_true",
+                   help="the source is 'vorcal sim' with this scenario: draw the true station profile and "
+                        "score the filters against it")
+    add_dashboard_options(p)
+
+
+def add_dashboard_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
+                   help=f"where 's' saves reports and 'r' recordings (default {DEFAULT_OUT}/)")
+
+
+def replay_rate(text: str | None, is_file: bool) -> float | None:
+    """None means as fast as possible."""
+    if text is None:
+        return LOG_REPLAY_RATE if is_file else None
+    if not is_file:
+        raise UsageError("--replay-rate applies to .tlog/.mcap files only")
+    if text == "max":
+        return None
+    try:
+        rate = float(text)
+    except ValueError:
+        raise UsageError(f"--replay-rate: expected a number or 'max', got {text!r}") from None
+    if rate <= 0:
+        raise UsageError(f"--replay-rate: must be positive, got {text}")
+    return rate
+
+
+def station_truth(s: Scenario) -> Callable[[Any], Any] | None:
+    """The simulator's true station error by bearing, or None without the sim package."""
+    try:
+        from sim.station import station_error_deg
+    except ImportError:
+        return None
+    return lambda bearing_rad: station_error_deg(bearing_rad, s)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tui.app import VorcalApp  # Textual only loads for the dashboard commands
+
+    s = common.scenario_from(args)
+    spec = link.parse_connection(args.connect)
+    truth = station_truth(s) if args.sim_truth else None
+    gw = Gateway(s, args.connect, designs=parse_filters(args.filter), signing=common.signing_from(args),
+                 record=args.record, truth_profile=truth, salvage=args.salvage,
+                 replay_rate=replay_rate(args.replay_rate, spec.is_file))
+    app = VorcalApp(gw, out_dir=args.out)
+    try:
+        app.run()
+    finally:
+        gw.stop()
+    if gw.error:
+        common.status(f"vorcal tui: error: {gw.error}")
+        return 1
+    for path in app.reports:
+        common.status(f"report saved: {path}")
+    return 0
