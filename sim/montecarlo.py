@@ -302,22 +302,24 @@ def linear_filter(y: np.ndarray, Phi: np.ndarray, Qd: np.ndarray, D: np.ndarray,
     runs, M = y.shape[:2]
     n = Phi.shape[-1]
     x = np.zeros((runs, n))
-    x_prior, x_post = np.empty((runs, M, n)), np.empty((runs, M, n))
-    accepted = np.ones((runs, M, 3), bool)
+    # epoch-major storage: each epoch writes one contiguous block
+    x_prior, x_post = np.empty((M, runs, n)), np.empty((M, runs, n))
+    accepted = np.ones((M, runs, 3), bool)
+    y = np.swapaxes(y, 0, 1)
     idx, P = np.zeros(0, int), np.zeros((0, n, n))  # runs with their own covariance
     own = []
     for m in range(M):
         x = x @ Phi[m].T
         P = Phi[m] @ P @ Phi[m].T + Qd[m]
-        x_prior[:, m] = x
-        nu = y[:, m] - x @ D[m].T
+        x_prior[m] = x
+        nu = y[m] - x @ D[m].T
         if np.isfinite(threshold):
             _, S = kalman.gain(P_prior[m], D[m], R[m])
-            accepted[:, m] = nu**2 / np.diagonal(S) <= threshold
+            accepted[m] = nu**2 / np.diagonal(S) <= threshold
             if idx.size:
                 _, S_own = kalman.gain(P, D[m], R[m])
-                accepted[idx, m] = nu[idx] ** 2 / np.diagonal(S_own, axis1=-2, axis2=-1) <= threshold
-            leave = ~accepted[:, m].all(axis=-1)
+                accepted[m, idx] = nu[idx] ** 2 / np.diagonal(S_own, axis1=-2, axis2=-1) <= threshold
+            leave = ~accepted[m].all(axis=-1)
             leave[idx] = False
             if leave.any():
                 new = np.flatnonzero(leave)
@@ -326,16 +328,16 @@ def linear_filter(y: np.ndarray, Phi: np.ndarray, Qd: np.ndarray, D: np.ndarray,
         x = x + nu @ gains[m].T
         P_before = P
         if idx.size:
-            acc = accepted[idx, m]
+            acc = accepted[m, idx]
             Dm = D[m] * acc[:, :, None]
             K, _ = kalman.gain(P, Dm, R[m])
             if mask is not None:
                 K = K * mask[:, None]
-            x[idx] = x_prior[idx, m] + np.einsum("rij,rj->ri", K, nu[idx] * acc)
+            x[idx] = x_prior[m, idx] + np.einsum("rij,rj->ri", K, nu[idx] * acc)
             P = kalman.joseph(P, K, Dm, R[m])
-        x_post[:, m] = x
+        x_post[m] = x
         own.append((idx.copy(), P_before, P))
-    return LinearRun(x_prior, x_post, accepted, own)
+    return LinearRun(*(np.swapaxes(a, 0, 1) for a in (x_prior, x_post, accepted)), own)
 
 
 def nonlinear_filter(s: Scenario, design: FilterDesign, data: SortieData, Phi: np.ndarray, Qd: np.ndarray,

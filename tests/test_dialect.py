@@ -150,3 +150,33 @@ def test_mavlink1_cannot_carry_our_messages(mod):
     msg = mod.MAVLink_vorcal_laser_range_message(**SAMPLES["VORCAL_LASER_RANGE"])
     with pytest.raises(Exception, match="255"):
         msg.pack(sender, force_mavlink1=True)
+
+
+def test_fast_decoder_gives_the_same_messages_as_pymavlink():
+    """The log replay's fast path against pymavlink's own decode, field by field."""
+    import math
+    import random
+
+    from vorcal_link import dialect as d
+    from vorcal_link.decode import make_decoder
+
+    mod = d.load()
+    mav = mod.MAVLink(None, srcSystem=7, srcComponent=3)
+    rnd = random.Random(4)
+    msgs = [
+        mav.attitude_encode(rnd.randrange(2**32), rnd.uniform(-1, 1), 0.0, rnd.uniform(-3, 3), 0.0, 0.0, 0.0),
+        mav.global_position_int_encode(123456, 600000000, 110000000, 1200000, 0, -11320, 0, 0, 9000),
+        mav.altitude_encode(2**40 + 5, 1200.5, 1200.5, 0.0, 1000.0, 1000.0, -1.0),
+        mav.vorcal_laser_range_encode(10**9, 10049.5, 0.9, 129),
+        mav.vorcal_vor_radial_encode(10**9, 123.25, b"KJE", 112300, -70.0, 129),
+        mav.sim_state_encode(*([0.5] * 21), 600000001, 110000002),
+    ]
+    ids = {m.get_msgId() for m in msgs}
+    fast = make_decoder(mod, ids)
+    for m in msgs:
+        raw = bytes(m.pack(mav))
+        a, b = fast(raw), mod.MAVLink(None).decode(bytearray(raw))
+        assert type(a) is type(b) and a.get_srcSystem() == 7 and a.get_srcComponent() == 3
+        for f in b.get_fieldnames():
+            va, vb = getattr(a, f), getattr(b, f)
+            assert va == vb or (isinstance(va, float) and math.isnan(va) and math.isnan(vb)), (m.get_type(), f)

@@ -35,7 +35,7 @@ def vorcal(*args: str, **kw) -> subprocess.CompletedProcess:
                           timeout=kw.pop("timeout", 300), **kw)
 
 
-def start_sim(url: str, rate: str = "40", *extra: str) -> subprocess.Popen:
+def start_sim(url: str, rate: str = "25", *extra: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", url, "--rate", rate,
                              *SORTIE, *extra], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
@@ -156,7 +156,7 @@ def test_independent_peer_mavproxy_forwards_the_simulator_to_the_gateway(tmp_pat
         assert proxy.poll() is None, "MAVProxy did not start"
         gw = Gateway(SCENARIO, f"udpin:127.0.0.1:{p_out}", truth_profile=lambda b: station_error_deg(b, SCENARIO))
         gw.start()
-        finish(gw, start_sim(f"udpout:127.0.0.1:{p_in}", "40"))
+        finish(gw, start_sim(f"udpout:127.0.0.1:{p_in}", "25"))
     finally:
         proxy.terminate()
         try:

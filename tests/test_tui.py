@@ -184,6 +184,13 @@ def test_replay_rate_defaults_and_errors() -> None:
     assert args.headless == 3.0 and args.rate == "max"
 
 
+def test_tui_refuses_a_missing_log_or_a_dead_link_in_one_line(tmp_path: Path, capsys) -> None:
+    assert cli.main(["tui", "--connect", str(tmp_path / "missing.tlog")]) == 2
+    assert cli.main(["tui", "--connect", "tcp:127.0.0.1:1"]) == 2  # nothing listens on port 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("vorcal tui: error:") for line in err)
+
+
 def _processes_with(text: str) -> list[int]:
     """Pids whose command line contains ``text`` (a /proc scan; psutil is not a dependency)."""
     found = []

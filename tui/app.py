@@ -83,6 +83,7 @@ class VorcalApp(App[None]):
         self._plotted_at = -float("inf")
         self._last_notice: tuple | None = None
         self._sim_noted = False
+        self._error_noted = False
         self.reports: list[Path] = []
         self.title = f"vorcal · {s.station.ident} {s.station.frequency_khz / 1000:.2f} MHz"
         self.sub_title = self.source_label
@@ -137,7 +138,10 @@ class VorcalApp(App[None]):
     def poll_snapshots(self) -> None:
         worker = get_current_worker()
         while not worker.is_cancelled:
-            self.latest = self.gateway.snapshot()  # one reference assignment: no lock needed
+            try:
+                self.latest = self.gateway.snapshot()  # one reference assignment: no lock needed
+            except RuntimeError:  # the link statistics changed under us (see the report); next time
+                pass
             time.sleep(self.period)
 
     # ------------------------------------------------------------------ drawing
@@ -173,6 +177,9 @@ class VorcalApp(App[None]):
         if self._changed("notices", (len(snap.notices), snap.notices[-1]["text"] if snap.notices else None)):
             self.query_one(NoticeLog).show(snap.notices, NOTICE_LINES)
         self._toast_notices(snap)
+        if snap.error and not self._error_noted:
+            self._error_noted = True
+            self.notify(snap.error, title="gateway stopped", severity="error", timeout=30)
         if sim and not sim.startswith("running") and not self._sim_noted:
             self._sim_noted = True
             self.notify(f"simulator {sim}; press q to quit", title="simulator")
@@ -206,7 +213,8 @@ class VorcalApp(App[None]):
 
     def action_toggle_pause(self) -> None:
         self.gateway.set_paused(not self.gateway.paused)
-        self.notify("paused: the link is still read and recorded" if self.gateway.paused else "resumed")
+        self.notify("paused: no messages are processed until you press p again" if self.gateway.paused
+                    else "resumed")
         self.drawn = None
 
     @work(thread=True, group="io")

@@ -228,7 +228,7 @@ class SortiePanel(Static):
             ("bins     ", "dim"), f"{filled} of {bins_total} ({selected}-state)\n",
         )
         if snap.paused:
-            t.append("PAUSED (reading, not processing)\n", style="bold yellow")
+            t.append("PAUSED: press p to resume\n", style="bold yellow")
         if snap.recording:
             t.append_text(Text.assemble(("● REC ", "bold red"), snap.recording.rsplit("/", 1)[-1], "\n"))
         if sim_state:
@@ -262,7 +262,7 @@ runs the filters in the background; this screen only shows their state.
 | key | action |
 |-----|--------|
 | `1` `2` `3` | show the 20-, 12- or 10-state filter |
-| `p` | pause / resume processing (the link is still read and recorded) |
+| `p` | pause / resume processing (incoming messages wait until you resume) |
 | `s` | save a calibration report now (timestamped directory) |
 | `r` | start / stop recording to a timestamped MCAP file |
 | `?` | this help |

@@ -5,11 +5,18 @@ Bad usage and bad input exit with code 2 and one line on stderr, never a traceba
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import sys
+import os
 
-from .errors import VorcalError
+# The matrices here are 20x20 to 40x40: BLAS threads only fight each other (and any other
+# process) for the cores, which made a covariance run 50x slower on a busy 2-core machine.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import sys  # noqa: E402
+
+from .errors import VorcalError  # noqa: E402
 
 # name -> module under vorcal_link.commands; imported only when that command runs
 COMMANDS = {

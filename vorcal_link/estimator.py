@@ -20,6 +20,10 @@ from . import kalman, model
 from .config import Scenario
 from .filters import FilterDesign, filter_indices, gain_mask, measurement_model, process_model
 
+RELINEARISE_M = 1.0
+"""Iterate the update only while it moves the position by more than this (after the first
+update or two the range is linear to millimetres over the correction)."""
+
 
 @dataclass
 class FilterStats:
@@ -32,7 +36,7 @@ class FilterStats:
 class ErrorStateFilter:
     """Extended Kalman filter on the model's error states for one :class:`FilterDesign`."""
 
-    def __init__(self, s: Scenario, design: FilterDesign, runs: int = 1, iterations: int = 2):
+    def __init__(self, s: Scenario, design: FilterDesign, runs: int = 1, iterations: int = 8):
         self.s, self.design, self.runs = s, design, runs
         self.index = filter_indices(s, design)
         self.n = len(self.index)
@@ -142,7 +146,11 @@ class ErrorStateFilter:
             K, _ = kalman.gain(P_prior, Dm, R)
             if self.mask is not None:
                 K = K * self.mask[self.index][:, None]
-            x_i = x_prior + np.einsum("rij,rj->ri", K, ym)
+            x_new = x_prior + np.einsum("rij,rj->ri", K, ym)
+            moved = np.abs(x_new[:, :2] - x_i[:, :2]).max()
+            x_i = x_new
+            if moved < RELINEARISE_M:  # the linearisation point did not move: done
+                break
         self.x = x_i
         self.P = kalman.joseph(P_prior, K, Dm, R)
         rejected = ~accept if available is None else available & ~accept

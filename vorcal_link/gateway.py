@@ -20,12 +20,12 @@ import numpy as np
 
 from . import dialect, link, logs, model
 from .config import Scenario
+from .decode import make_decoder
 from .filters import FilterDesign
-from .pipeline import FilterStatus, Pipeline
+from .pipeline import PIPELINE_HANDLERS, FilterStatus, Pipeline
 
-# what the pipeline reads; everything else is only recorded and forwarded
-PIPELINE_TYPES = ("GLOBAL_POSITION_INT", "ATTITUDE", "ALTITUDE", "VORCAL_LASER_RANGE", "VORCAL_LOS_ANGLES",
-                  "VORCAL_VOR_RADIAL", "SIM_STATE", "HEARTBEAT", "SYSTEM_TIME")
+# what the pipeline reads from a log; everything else is skipped undecoded
+PIPELINE_INPUTS = tuple(PIPELINE_HANDLERS)
 STATUS_SCHEMA = {"type": "object", "properties": {
     "t": {"type": "number"}, "filter": {"type": "string"}, "sigma_cal_deg": {"type": "number"},
     "sigma_north_m": {"type": "number"}, "sigma_east_m": {"type": "number"}, "nis": {"type": "number"},
@@ -188,8 +188,8 @@ class Gateway:
 
     def _run_file(self) -> None:
         mod = dialect.load()
-        mav = mod.MAVLink(None)
-        ids = _ids_for(mod, PIPELINE_TYPES)  # decode only what the pipeline reads
+        ids = _ids_for(mod, PIPELINE_INPUTS)  # decode only what the pipeline reads
+        decode = make_decoder(mod, ids)
         it = logs.open_log(str(self.spec.path), salvage=self.salvage, crc_extra=logs.crc_extra_map(mod, ids),
                            msgids=ids)
         validator = link.ValidatorState()
@@ -200,7 +200,7 @@ class Gateway:
                 if self._stop.is_set():
                     break
                 try:
-                    msg = mav.decode(bytearray(rec.raw))
+                    msg = decode(rec.raw)
                 except Exception:
                     self.rejects.reject("bad_crc_or_frame")
                     continue

@@ -52,6 +52,7 @@ class LinkError(VorcalError):
 # --------------------------------------------------------------------------------------------
 
 KINDS = ("udpin", "udpout", "tcp", "tcpin", "serial", "tlog", "mcap")
+UDP_RCVBUF = 8 * 1024 * 1024
 DEFAULT_BAUD = 57600  # MAVProxy's default for serial masters
 _NET_PREFIXES = ("udpin", "udpout", "udp", "tcpin", "tcp")
 _LISTENING = ("udpin", "tcpin")
@@ -326,6 +327,12 @@ def open_mavlink(
         raise LinkError(f"cannot open {spec.url!r}: {exc} (serial links need pyserial)") from None
     except Exception as exc:  # socket, serial and mmap errors: one line for the user
         raise LinkError(f"cannot open {spec.url!r}: {exc}") from None
+    if spec.kind in ("udpin", "udpout") and hasattr(conn, "port"):
+        # a burst (a log replayed fast, a busy host) must queue in the kernel, not be dropped
+        try:
+            conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF)
+        except OSError:
+            pass
     if signing is not None:
         apply_signing(conn, signing)
     return conn

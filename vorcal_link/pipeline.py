@@ -38,16 +38,23 @@ from .filters import DESIGNS, FilterDesign
 
 INS_WINDOW_S = 120.0
 PAIR_WAIT_S = 1.0
+EXTRAPOLATE_S = 0.25
+"""A measurement newer than the INS by up to this is processed at once, the INS extrapolated
+(10 Hz positions: 0.1 s at 1.3 m/s^2 is 7 mm off a straight line), rather than waiting for the
+next INS sample: that keeps the live latency to the compute time."""
 OUTAGE_FACTOR = 2.5
 
 
 def _interp(ts: deque, vs: deque, t: float) -> Any:
-    """Linear interpolation in a time-sorted buffer (vs may hold arrays)."""
+    """Linear interpolation in a time-sorted buffer (vs may hold arrays); past the newest
+    sample it extrapolates along the last two, at most ``EXTRAPOLATE_S``."""
     i = bisect.bisect_left(ts, t)
     if i <= 0:
         return vs[0]
     if i >= len(ts):
-        return vs[-1]
+        if len(ts) < 2:
+            return vs[-1]
+        i, t = len(ts) - 1, min(t, ts[-1] + EXTRAPOLATE_S)
     t0, t1 = ts[i - 1], ts[i]
     w = 0.0 if t1 == t0 else (t - t0) / (t1 - t0)
     return vs[i - 1] + w * (vs[i] - vs[i - 1])
@@ -224,7 +231,7 @@ class Pipeline:
         """Take one decoded message; return the events it produced (also kept in ``events``)."""
         self.message_count += 1
         kind = msg.get_type()
-        handler = _HANDLERS.get(kind)
+        handler = PIPELINE_HANDLERS.get(kind)
         if handler is None:
             return []
         before = len(self.events)
@@ -238,7 +245,7 @@ class Pipeline:
         before = len(self.events)
         for msg in msgs:
             self.message_count += 1
-            handler = _HANDLERS.get(msg.get_type())
+            handler = PIPELINE_HANDLERS.get(msg.get_type())
             if handler is not None:
                 handler(self, msg)
         self._advance()
@@ -296,11 +303,11 @@ class Pipeline:
             self.t_filter = self.ins.pos_t[0]
         step = self.s.filter.step_s
         while True:
-            t_meas = self._next_measurement(until)
+            t_meas = self._next_measurement(until + EXTRAPOLATE_S)
             t_vor = self.vor_queue[0][0] if self.vor_queue else math.inf
             t_step = (math.floor(self.t_filter / step + 1e-9) + 1) * step
             t_next = min(t_meas[0] if t_meas else math.inf, t_vor, t_step)
-            if t_next > until:
+            if t_next > until and not (t_meas and t_meas[0] == t_next):
                 break
             if t_vor == t_next:
                 horizon = min(t_meas[0] if t_meas else math.inf, t_step, until)
@@ -325,7 +332,7 @@ class Pipeline:
                 del self.pending[key]  # older than the filter: too late to use
                 continue
             p = self.pending[key]
-            if t <= until and ({"range", "az"} <= p.keys() or until >= t + PAIR_WAIT_S):
+            if t <= until and ({"range", "az"} <= p.keys() or until >= t + PAIR_WAIT_S + EXTRAPOLATE_S):
                 return t, p, key
             return None
         return None
@@ -475,13 +482,15 @@ class Pipeline:
             self._notice(until, "warning", f"no laser measurement for {until - self.last_measurement_t:.0f} s (outage)")
 
     def _truth_at(self, t: float):
+        """Simulator truth (lat, lon) within 0.2 s of ``t``, if the source sends it."""
         if not self.truth:
             return None
         ts = [a for a, _, _ in self.truth]
-        i = min(range(len(ts)), key=lambda k: abs(ts[k] - t))
-        if abs(ts[i] - t) > 0.2:
+        i = bisect.bisect_left(ts, t)
+        best = min((j for j in (i - 1, i) if 0 <= j < len(ts)), key=lambda j: abs(ts[j] - t))
+        if abs(ts[best] - t) > 0.2:
             return None
-        return self.truth[i][1], self.truth[i][2]
+        return self.truth[best][1], self.truth[best][2]
 
     def _notice(self, t: float, level: str, text: str) -> None:
         self.events.append(Notice(t, level, text).event())
@@ -530,7 +539,7 @@ class Pipeline:
         return out
 
 
-_HANDLERS = {
+PIPELINE_HANDLERS = {
     "GLOBAL_POSITION_INT": Pipeline._on_position,
     "ATTITUDE": Pipeline._on_attitude,
     "ALTITUDE": Pipeline._on_altitude,

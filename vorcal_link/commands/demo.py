@@ -18,19 +18,16 @@ import subprocess
 import sys
 import tempfile
 import threading
-import time
 from pathlib import Path
 
 from .. import report
-from ..errors import VorcalError
 from ..filters import parse_filters
 from ..gateway import Gateway, Snapshot
 from . import common
 from .sim import parse_rate
-from .tui import add_dashboard_options, station_truth
+from .tui import add_dashboard_options, station_truth, wait_bound
 
 HELP = "simulated aircraft and the dashboard in one command (10x faster than real time by default)"
-BIND_TIMEOUT_S = 5.0
 STOP_TIMEOUT_S = 3.0
 
 
@@ -123,18 +120,6 @@ def sim_argv(args: argparse.Namespace, port: int) -> list[str]:
     if args.signing_key:
         argv += ["--signing-key", args.signing_key]
     return argv
-
-
-def wait_bound(gw: Gateway) -> None:
-    """Until the gateway's socket is open: UDP sent before that would be lost."""
-    deadline = time.monotonic() + BIND_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if gw.error:
-            raise VorcalError(f"cannot open the demo link: {gw.error}")
-        if gw.snapshot().link is not None:
-            return
-        time.sleep(0.02)
-    raise VorcalError("the gateway did not open its UDP port in time")
 
 
 def summary(snap: Snapshot, bins_total: int, sim: SimProcess, url: str) -> dict:

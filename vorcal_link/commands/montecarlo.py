@@ -175,11 +175,17 @@ def plot_montecarlo(results, path) -> None:
         ax.plot(x, r.cov_claimed_post_deg, ":", color="C1", lw=1, label="claimed by the filter, after")
         ax.plot(x, r.std_prior_deg, "x", color="C0", label="Monte Carlo, before update")
         ax.plot(x, r.std_post_deg, "o", mfc="none", color="C1", label="Monte Carlo, after update")
-        top = 1.3 * max(np.percentile(r.cov_true_prior_deg, 90), np.percentile(r.std_prior_deg, 90))
+        lost = int(r.diverged.sum())
+        title = f"{name}-state filter, {r.runs} runs, {r.truth} truth"
+        if lost:
+            ax.plot(x, r.std_post_kept_deg, "s", mfc="none", ms=4, color="C2",
+                    label=f"Monte Carlo, after, without the {lost} diverged")
+            title += f" ({lost} diverged: their sigma may be off the scale)"
+        shown = r.std_post_kept_deg if lost else r.std_prior_deg
+        top = 1.3 * max(np.percentile(r.cov_true_prior_deg, 90), np.nanpercentile(shown, 90))
         ticks, labels = compass_ticks(r.bearing_deg, x)
         ax.set_xticks(ticks, labels)
-        ax.set(ylabel="sigma (deg)", ylim=(0, top), xlim=(0, max(x[-1], 90.0)),
-               title=f"{name}-state filter, {r.runs} runs, {r.truth} truth")
+        ax.set(ylabel="sigma (deg)", ylim=(0, top), xlim=(0, max(x[-1], 90.0)), title=title)
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, ncol=3, loc="lower left")
     axes[-1, 0].set_xlabel("aircraft position from the station (bearing)")

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from .. import link
@@ -16,6 +18,7 @@ from . import common
 HELP = "terminal dashboard: live VOR error profile, filters side by side, link health (live link or log)"
 LOG_REPLAY_RATE = 20.0  # x real time: a 2-circuit sortie replays in about a minute, bins visibly filling
 DEFAULT_OUT = "vorcal-reports"
+BIND_TIMEOUT_S = 5.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -67,6 +70,21 @@ def station_truth(s: Scenario) -> Callable[[Any], Any] | None:
     return lambda bearing_rad: station_error_deg(bearing_rad, s)
 
 
+def wait_bound(gw: Gateway, timeout: float = BIND_TIMEOUT_S) -> None:
+    """Until a started gateway has its link open, so a bad URL or a busy port is one line on the
+    terminal rather than a dashboard with nothing in it (and UDP sent before would be lost)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if gw.error:
+            gw.stop()
+            raise link.LinkError(gw.error.split(": ", 1)[-1])
+        if gw.snapshot().link is not None:
+            return
+        time.sleep(0.02)
+    gw.stop()
+    raise link.LinkError(f"{gw.url}: the link did not open within {timeout:g} s")
+
+
 def run(args: argparse.Namespace) -> int:
     from tui.app import VorcalApp  # Textual only loads for the dashboard commands
 
@@ -76,7 +94,13 @@ def run(args: argparse.Namespace) -> int:
     gw = Gateway(s, args.connect, designs=parse_filters(args.filter), signing=common.signing_from(args),
                  record=args.record, truth_profile=truth, salvage=args.salvage,
                  replay_rate=replay_rate(args.replay_rate, spec.is_file))
-    app = VorcalApp(gw, out_dir=args.out)
+    if spec.is_file:
+        if not Path(str(spec.path)).is_file():
+            raise link.LinkError(f"no such log file: {spec.path}")
+    else:
+        gw.start()
+        wait_bound(gw)
+    app = VorcalApp(gw, out_dir=args.out, start_gateway=spec.is_file)
     try:
         app.run()
     finally:

@@ -1,0 +1,131 @@
+"""Gateway benchmarks: offline throughput against pymavlink's own decode, and live latency.
+
+    python bench/bench_pipeline.py [--hours 1.0] [--live-seconds 60]
+
+Offline: a simulated sortie of ``--hours`` with every message at its realistic rate (ATTITUDE
+50 Hz, GLOBAL_POSITION_INT, ALTITUDE and SIM_STATE 10 Hz, VOR 5 Hz, HEARTBEAT and SYSTEM_TIME
+1 Hz, laser every 30 s) is written as a tlog. Baseline: a mavutil receive loop over the same
+file (decode only, no processing). Ours: ``vorcal process`` end to end (decode, validation,
+three filters, profile, RTS smoother; report writing timed separately). Both in this process.
+
+Live: the simulator sends over UDP loopback at 10x real time; the gateway stamps each laser
+message on arrival (wall clock) and each filter status it produces from that shot. Latency is
+arrival -> all three filters updated and their status published (the profile reflects the shot
+from then on; the next VOR sample gives the next profile point).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from sim.endpoint import run_endpoint  # noqa: E402
+from sim.trajectory import circuit_time  # noqa: E402
+from vorcal_link import config, dialect  # noqa: E402
+from vorcal_link.gateway import Gateway  # noqa: E402
+from vorcal_link.process import write_report  # noqa: E402
+
+
+def offline(hours: float, workdir: Path) -> dict:
+    s0 = config.load()
+    circuits = hours * 3600.0 / circuit_time(s0)
+    s = config.load(overrides={"orbit.circuits": circuits})
+    path = workdir / "sortie.tlog"
+    t = time.perf_counter()
+    n_sent = run_endpoint(s, str(path), rate=None)
+    print(f"wrote {n_sent} messages ({hours:g} h sortie) in {time.perf_counter() - t:.1f} s")
+
+    dialect.load()
+    from pymavlink import mavutil
+
+    t = time.perf_counter()
+    conn = mavutil.mavlink_connection(str(path), dialect="vorcal")
+    n_base = 0
+    while conn.recv_match() is not None:
+        n_base += 1
+    base_s = time.perf_counter() - t
+
+    t = time.perf_counter()
+    gw = Gateway(s, str(path), keep_history=True)
+    gw.run()
+    run_s = time.perf_counter() - t
+    t = time.perf_counter()
+    write_report(gw.pipeline, workdir / "report")
+    report_s = time.perf_counter() - t
+    n_ours = gw.pipeline.message_count
+    base_rate, ours_rate = n_base / base_s, n_sent / run_s
+    print(f"mavutil recv loop : {n_base:8d} msgs in {base_s:6.2f} s = {base_rate:9.0f} msg/s")
+    print(f"vorcal process    : {n_sent:8d} msgs in {run_s:6.2f} s = {ours_rate:9.0f} msg/s "
+          f"(decoded {n_ours}; + {report_s:.2f} s smoothing and report)")
+    print(f"ratio (ours / mavutil), pipeline only : {ours_rate / base_rate:.2f}")
+    print(f"ratio including smoother and report   : {n_sent / (run_s + report_s) / base_rate:.2f}")
+    return {"base": base_rate, "ours": ours_rate}
+
+
+class StampingGateway(Gateway):
+    """Records the wall time at which each laser shot arrived."""
+
+    arrivals: dict[float, float]
+
+    def _handle(self, batch, wall):
+        for t_recv, msg in batch:
+            if msg.get_type() == "VORCAL_LASER_RANGE":
+                self.arrivals[round(msg.time_usec / 1e6, 3)] = t_recv
+        super()._handle(batch, wall)
+
+
+def live(seconds: float) -> None:
+    s = config.load()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    done: dict[float, list[float]] = {}
+    lock = threading.Lock()
+
+    def on_event(ev: dict) -> None:
+        if ev["type"] == "filter_status":
+            with lock:
+                done.setdefault(round(ev["t"], 3), []).append(time.time())
+
+    gw = StampingGateway(s, f"udpin:127.0.0.1:{port}", on_event=on_event)
+    gw.arrivals = {}
+    gw.start()
+    time.sleep(0.3)
+    sim = subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"udpout:127.0.0.1:{port}",
+                            "--rate", "10", "--duration", str(seconds * 10)], stderr=subprocess.DEVNULL)
+    sim.wait()
+    time.sleep(1.0)
+    gw.stop()
+    lat = []
+    for t, arrived in gw.arrivals.items():
+        stamps = done.get(t)
+        if stamps and len(stamps) == len(gw.pipeline.tracks):
+            lat.append(max(stamps) - arrived)
+    lat_ms = np.array(lat) * 1e3
+    print(f"live latency, laser arrival -> 3 filters updated: n={len(lat_ms)} "
+          f"median {np.median(lat_ms):.2f} ms, p99 {np.percentile(lat_ms, 99):.2f} ms, max {lat_ms.max():.2f} ms")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hours", type=float, default=1.0)
+    ap.add_argument("--live-seconds", type=float, default=60.0, help="wall seconds of 10x live sortie")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        offline(args.hours, Path(d))
+    live(args.live_seconds)
+
+
+if __name__ == "__main__":
+    main()
