@@ -151,7 +151,8 @@ def test_record_key_toggles_a_readable_mcap(sortie_tlog: Path, tmp_path: Path) -
             await pilot.press("r")
             await until(pilot, lambda: gw.recording is not None, 5, "recording to start")
             await redrawn(pilot, app)
-            assert "● REC" in app.export_text()
+            text = app.export_text()
+            assert "● REC" in text and "recording started" in text  # sortie panel, notice log
             await pilot.pause(1.0)
             await pilot.press("r")
             await until(pilot, lambda: gw.recording is None, 5, "recording to stop")

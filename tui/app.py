@@ -34,6 +34,7 @@ REDRAW_HZ = 10.0
 PLOT_PERIOD_S = 0.5  # a plotext plot costs ~20 ms of GIL time to build: the gateway needs it more
 MAX_TOASTS_PER_TICK = 3  # an outlier storm must not bury the screen in toasts
 NOTICE_LINES = 4
+SHORT_SCREEN_ROWS = 36
 FILTER_KEYS = {"1": "20", "2": "12", "3": "10"}
 SEVERITY = {"info": "information", "warning": "warning", "error": "error"}
 
@@ -128,6 +129,10 @@ class VorcalApp(App[None]):
         if self.quit_after_s is not None:
             self.set_timer(self.quit_after_s, self.exit)
 
+    def on_resize(self) -> None:
+        # a short terminal keeps the profile readable by dropping the position plot
+        self.screen.set_class(self.size.height < SHORT_SCREEN_ROWS, "short")
+
     def on_unmount(self) -> None:
         if self.start_gateway:
             self.gateway.stop()
@@ -174,7 +179,8 @@ class VorcalApp(App[None]):
         sim = self.sim_status() if self.sim_status is not None else None
         if self._changed("sortie", (snap.messages, snap.paused, snap.recording, snap.done, snap.error, name, sim)):
             self.query_one(SortiePanel).show(snap, self.gateway.s.orbit.circuits, self.bins_total, name, sim)
-        if self._changed("notices", (len(snap.notices), snap.notices[-1]["text"] if snap.notices else None)):
+        last = snap.notices[-1] if snap.notices else {}
+        if self._changed("notices", (len(snap.notices), last.get("t"), last.get("text"))):
             self.query_one(NoticeLog).show(snap.notices, NOTICE_LINES)
         self._toast_notices(snap)
         if snap.error and not self._error_noted:

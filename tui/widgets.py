@@ -224,7 +224,7 @@ class SortiePanel(Static):
         t = Text.assemble(
             ("circuits ", "dim"), f"{snap.circuits:.2f} of {planned_circuits:g}\n",
             ("bearing  ", "dim"), f"{fmt(snap.bearing_deg, '.1f')}°   ", ("range ", "dim"), rng, "\n",
-            ("elapsed  ", "dim"), clock(snap.elapsed_s), ("   messages ", "dim"), f"{snap.messages:,}\n",
+            ("elapsed  ", "dim"), clock(snap.elapsed_s), ("   msgs ", "dim"), f"{snap.messages:,}\n",
             ("bins     ", "dim"), f"{filled} of {bins_total} ({selected}-state)\n",
         )
         if snap.paused:

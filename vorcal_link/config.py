@@ -172,6 +172,10 @@ class SimConfig:
 @dataclass
 class CalibrationConfig:
     bin_deg: float = 10.0
+    max_point_sigma_deg: float = 0.35
+    """A VOR sample enters the profile only once the position is good enough: its calibration
+    sigma at most this (the paper starts the VOR error calculation once the position error has
+    become small, §3 step 5). Points before that are still published, marked not binned."""
     alignment_tol_deg: float = 2.0
     bends_tol_deg: float = 3.5
     roughness_tol_deg: float = 3.0

@@ -157,6 +157,7 @@ class ProfilePoint:
     bin: int
     count: int
     true_error_deg: float | None = None
+    binned: bool = True
 
     def event(self) -> dict:
         return {"type": "profile_point", **self.__dict__}
@@ -437,17 +438,19 @@ class Pipeline:
         for j, tr in enumerate(tracks):
             b, e, sg = bearing[j * n:(j + 1) * n], err[j * n:(j + 1) * n], sigma[j * n:(j + 1) * n]
             b_deg = np.degrees(b)
-            idx = tr.profile.add(b_deg, e, sg)
+            use = sg <= self.s.calibration.max_point_sigma_deg
+            idx = tr.profile.bin_of(b_deg)
+            tr.profile.add(b_deg[use], e[use], sg[use])
             counts = tr.profile.count[idx]
             truth = None
             if self.truth_profile is not None:
                 truth = e - self.truth_profile(b)
-                tr.true_profile_errors.extend(truth.tolist())
-                tr.truth_residual.add(b_deg, truth, sg)
+                tr.true_profile_errors.extend(truth[use].tolist())
+                tr.truth_residual.add(b_deg[use], truth[use], sg[use])
             for i in range(n):
                 self.events.append(ProfilePoint(
                     float(t[i]), tr.filt.name, float(b_deg[i]), float(e[i]), float(sg[i]), int(idx[i]),
-                    int(counts[i]), None if truth is None else float(truth[i])).event())
+                    int(counts[i]), None if truth is None else float(truth[i]), bool(use[i])).event())
         self._track_progress(float(np.degrees(bearing[n - 1])), float(np.hypot(*ned[n - 1, :2])), ned[n - 1])
 
     def _vor_errors(self, x, P_rr, dt, radial, lat, lon, alt):
@@ -534,7 +537,8 @@ class Pipeline:
                 dt = v[:, 0] - ts[k]
                 P_rr = position_covariance_after(Pss[k], dt)
                 bearing, err, sigma, _ = self._vor_errors(x, P_rr, dt, v[:, 1], v[:, 2], v[:, 3], v[:, 4])
-                prof.add(np.degrees(bearing), err, sigma)
+                use = sigma <= self.s.calibration.max_point_sigma_deg
+                prof.add(np.degrees(bearing[use]), err[use], sigma[use])
             out[name] = prof.table()
         return out
 

@@ -38,7 +38,14 @@ def summarise(pipeline: Pipeline, smoothed: bool) -> dict:
         entry["bins_filled"] = tr.profile.filled()
         if tr.true_profile_errors:
             e = np.abs(tr.true_profile_errors)
+            res = tr.truth_residual.table()
+            ok = res["count"] > 0
             entry["abs_error_vs_truth_deg"] = {"mean": float(e.mean()), "max": float(e.max())}
+            entry["bins_vs_truth"] = {
+                "rms_deg": float(np.sqrt(np.mean(res["error_deg"][ok] ** 2))),
+                "mean_sigma_deg": float(np.mean(res["sigma_deg"][ok])),
+                "within_3_sigma": float(np.mean(np.abs(res["error_deg"][ok]) <= 3 * res["sigma_deg"][ok])),
+            }
         out["filters"][name] = entry
     return out
 
@@ -67,12 +74,14 @@ def markdown(doc: dict) -> str:
     for name, f in doc["filters"].items():
         st = f.get("status") or {}
         fit = f.get("fit_smoothed") or f.get("fit_filtered") or {}
-        truth = f.get("abs_error_vs_truth_deg")
+        truth = f.get("bins_vs_truth")
         rows.append([f"{name}-state", f["bins_filled"], st.get("sigma_cal_deg", float("nan")),
                      fit.get("alignment_deg", float("nan")), st.get("gated", 0), st.get("nis", float("nan")),
-                     "-" if truth is None else f"{truth['mean']:.3f} / {truth['max']:.3f}"])
+                     "-" if truth is None else
+                     f"{truth['rms_deg']:.3f} / {truth['mean_sigma_deg']:.3f} / {truth['within_3_sigma']:.0%}"])
     lines.append(report.markdown_table(
-        ["filter", "bins", "sigma_cal now (deg)", "alignment (deg)", "gated", "NIS/dof", "|err vs truth| mean / max"],
+        ["filter", "bins", "sigma_cal now (deg)", "alignment (deg)", "gated", "NIS/dof",
+         "bins vs truth: rms / mean sigma / within 3 sigma"],
         rows))
     for name, f in doc["filters"].items():
         for key in ("smoothed", "filtered"):

@@ -20,12 +20,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--filter", default="20,12,10", help="filters to run side by side (default 20,12,10)")
     p.add_argument("--out", metavar="DIR", help="report directory (default: <log name>-report)")
     p.add_argument("--salvage", action="store_true", help="recover every complete record of a damaged log")
+    p.add_argument("--truth", action="store_true",
+                   help="simulated sorties: score the profile against the scenario's station error profile")
     p.add_argument("--json", action="store_true", help="print the report as one JSON document on stdout")
 
 
 def run(args: argparse.Namespace) -> int:
     s = common.scenario_from(args)
-    gw = Gateway(s, args.log, designs=parse_filters(args.filter), keep_history=True, salvage=args.salvage)
+    truth = None
+    if args.truth:
+        from sim.station import station_error_deg
+
+        def truth(bearing):
+            return station_error_deg(bearing, s)
+
+    gw = Gateway(s, args.log, designs=parse_filters(args.filter), keep_history=True, salvage=args.salvage,
+                 truth_profile=truth)
     common.status(f"processing {args.log} ...")
     gw.run()
     stats = gw.log_stats
