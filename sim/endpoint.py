@@ -135,11 +135,20 @@ def encode(mav, e: Emission, s: Scenario, t_unix0: float) -> list:
     raise ValueError(e.kind)
 
 
+def _pack(mav, msg) -> bytes:
+    """Frame (and sign, if the link signs) one message; ``pack`` does not advance the sequence
+    number the way ``send`` does, and receivers count packet loss from it."""
+    data = msg.pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    return data
+
+
 def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: float | None = None,
                  seed: int | None = None, signing=None, faults=None,
-                 progress=None) -> int:
+                 progress=None, exit_with_parent: bool = False) -> int:
     """Send the sortie to ``url`` paced at ``rate`` x real time (None: as fast as possible).
     A ``.tlog`` path is written directly, with the aircraft's time as the record time."""
+    import os
     import time
 
     from vorcal_link import dialect, link, logs
@@ -154,20 +163,21 @@ def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: 
         mav = mod.MAVLink(None, srcSystem=1, srcComponent=1)
 
         def write(msg, t: float) -> None:
-            sink.write(msg.pack(mav), t_unix0 + t)
+            sink.write(_pack(mav, msg), t_unix0 + t)
     else:
         conn = link.open_mavlink(url, input=False, source_system=1, source_component=1, signing=signing)
         mav = conn.mav
         sink = FaultyLink(conn, faults) if faults is not None else None
 
         def write(msg, t: float) -> None:
-            data = msg.pack(mav)
+            data = _pack(mav, msg)
             if sink is not None:
                 sink.send(data, t)
             else:
                 conn.write(data)
     sent = 0
     wall0 = time.monotonic()
+    parent = os.getppid()
     next_report = 10.0
     try:
         for e in sortie_streams(s, duration, seed):
@@ -178,6 +188,8 @@ def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: 
             for msg in encode(mav, e, s, t_unix0):
                 write(msg, e.t)
                 sent += 1
+            if exit_with_parent and sent % 2000 == 0 and os.getppid() != parent:
+                break  # whoever started us is gone (a killed demo): stop sending
             if progress is not None and e.t >= next_report:
                 progress(f"sim t={e.t:7.1f} s  sent={sent}")
                 next_report += 60.0

@@ -26,6 +26,7 @@ from .pipeline import PIPELINE_HANDLERS, FilterStatus, Pipeline
 
 # what the pipeline reads from a log; everything else is skipped undecoded
 PIPELINE_INPUTS = tuple(PIPELINE_HANDLERS)
+CHUNK = 200  # messages processed per hold of the lock
 STATUS_SCHEMA = {"type": "object", "properties": {
     "t": {"type": "number"}, "filter": {"type": "string"}, "sigma_cal_deg": {"type": "number"},
     "sigma_north_m": {"type": "number"}, "sigma_east_m": {"type": "number"}, "nis": {"type": "number"},
@@ -92,6 +93,8 @@ class Gateway:
         self._forward: Any = None
         self._forward_url = forward
         self._notices: deque[dict] = deque(maxlen=200)
+        self._held: list[tuple[float, Any]] = []  # read while paused, processed on resume
+        self._rx_lock = threading.Lock()  # the receiver's counters are read from other threads
         self._track: deque[tuple[float, float]] = deque(maxlen=2000)
         self.done = False
         self.error: str | None = None
@@ -180,8 +183,9 @@ class Gateway:
         conn = link.open_mavlink(self.url, signing=self.signing)
         self._receiver = link.MavlinkReceiver(conn)
         while not self._stop.is_set():
-            batch = self._receiver.poll(0.1)
-            if batch:
+            with self._rx_lock:
+                batch = self._receiver.poll(0.1)
+            if batch or (self._held and not self._pause.is_set()):
                 self._handle(batch, wall=True)
             if self._receiver.eof:
                 break
@@ -227,14 +231,22 @@ class Gateway:
             it.close()
 
     def _handle(self, batch: list[tuple[float, Any]], wall: bool) -> None:
-        while self._pause.is_set() and not self._stop.is_set():
-            self._record_only(batch)
-            batch = []
-            time.sleep(0.05)
-        with self._lock:
-            self._record_only(batch)
-            for ev in self.pipeline.feed_many(msg for _, msg in batch):
-                self._publish(ev)
+        """Record everything at once; process it unless paused (then it waits, in order).
+
+        The lock is taken per chunk of messages, so a display's snapshot never waits long.
+        """
+        self._record_only(batch)
+        self._held.extend(batch)
+        if self._pause.is_set():
+            if not self.spec.is_file:
+                return  # keep reading the socket; the held messages are processed on resume
+            while self._pause.is_set() and not self._stop.is_set():
+                time.sleep(0.05)  # a log just waits
+        held, self._held = self._held, []
+        for i in range(0, len(held), CHUNK):
+            with self._lock:
+                for ev in self.pipeline.feed_many(msg for _, msg in held[i:i + CHUNK]):
+                    self._publish(ev)
 
     def _record_only(self, batch: list[tuple[float, Any]]) -> None:
         for t, msg in batch:
@@ -296,6 +308,14 @@ class Gateway:
 
     # ------------------------------------------------------------------ reading state
 
+    def _link_stats(self) -> link.LinkStats | None:
+        if self.spec.is_file:
+            return _file_link_stats(self.rejects, self.done)
+        if self._receiver is None:
+            return None
+        with self._rx_lock:
+            return self._receiver.stats()
+
     def snapshot(self) -> Snapshot:
         with self._lock:
             p = self.pipeline
@@ -309,10 +329,18 @@ class Gateway:
                 range_m=p.current_range_m, position_ne=p.corrected_ne,
                 filters={n: tr.status for n, tr in p.tracks.items()}, profiles=p.profile_tables(),
                 mean_abs_true_error_deg=mean_true, max_abs_true_error_deg=max_true,
-                link=self._receiver.stats() if self._receiver is not None else None,
+                link=self._link_stats(),
                 notices=list(self._notices), messages=p.message_count, paused=self.paused,
                 recording=self.recording, done=self.done, error=self.error, track_ne=list(self._track),
             )
+
+
+def _file_link_stats(rejects: link.RejectCounter, eof: bool) -> link.LinkStats:
+    """What a log replay can say about its 'link': counts by type and rejects by reason."""
+    return link.LinkStats(rates_hz={}, counts=dict(rejects.accepted_by_type), heartbeat_age_s=None,
+                          packets_received=rejects.accepted, packets_lost=0, loss_fraction=0.0, loss_by_source={},
+                          accepted=rejects.accepted, rejects=rejects.as_dict(), signing="off", connected=not eof,
+                          reconnects=0, sender_restarts=0, io_errors=0, eof=eof)
 
 
 def _ids_for(mod: Any, names: tuple[str, ...]) -> set[int]:

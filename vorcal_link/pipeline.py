@@ -471,9 +471,12 @@ class Pipeline:
         return bearing, err, sigma, ned
 
     def _track_progress(self, bearing_deg: float, range_m: float, ned: np.ndarray) -> None:
-        if self._last_bearing is not None:
-            self.bearing_sweep_deg += abs(float(calibration.wrap_deg(bearing_deg - self._last_bearing)))
-        self._last_bearing = bearing_deg
+        # signed sweep, counted from the first position fix: jitter and the first correction
+        # (kilometres) must not count as progress round the station
+        updated = next(iter(self.tracks.values())).filt.stats.updates > 0
+        if self._last_bearing is not None and updated:
+            self.bearing_sweep_deg += float(calibration.wrap_deg(bearing_deg - self._last_bearing))
+        self._last_bearing = bearing_deg if updated else None
         self.current_bearing_deg, self.current_range_m = bearing_deg, range_m
         self.corrected_ne = (float(ned[0]), float(ned[1]))
 
@@ -502,7 +505,7 @@ class Pipeline:
 
     @property
     def circuits(self) -> float:
-        return self.bearing_sweep_deg / 360.0
+        return abs(self.bearing_sweep_deg) / 360.0
 
     @property
     def elapsed_s(self) -> float:

@@ -110,7 +110,8 @@ class SimProcess:
 
 
 def sim_argv(args: argparse.Namespace, port: int) -> list[str]:
-    argv = [sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"udpout:127.0.0.1:{port}", "--rate", args.rate]
+    argv = [sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"udpout:127.0.0.1:{port}", "--rate", args.rate,
+            "--exit-with-parent"]
     if args.scenario:
         argv += ["--scenario", args.scenario]
     for item in args.overrides:

@@ -20,6 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--faults", metavar="SPEC",
                    help="link faults, e.g. loss=0.2,dup=0.01,reorder=0.05,delay=0.05:0.02,outage=120:180")
     common.add_signing_options(p)
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="stop when the process that started this one goes away (used by vorcal demo)")
 
 
 def parse_rate(text: str) -> float | None:
@@ -46,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
     if faults is not None and parse_connection(args.out).is_file:
         raise UsageError("--faults: link faults apply to network outputs, not to a file")
     sent = run_endpoint(s, args.out, rate=rate, duration=args.duration, seed=args.seed,
-                        signing=common.signing_from(args), faults=faults, progress=common.status)
+                        signing=common.signing_from(args), faults=faults, progress=common.status,
+                        exit_with_parent=args.exit_with_parent)
     common.status(f"sent {sent} messages")
     return 0
