@@ -45,3 +45,28 @@ def signing_from(args: argparse.Namespace):
         return None
     return link.SigningConfig(link.load_signing_key(args.signing_key),
                               allow_unsigned_heartbeat=args.allow_unsigned_heartbeat)
+
+
+def add_source_options(p: argparse.ArgumentParser, what: str = "") -> None:
+    """--connect, the scenario, --filter and --record: what live, tui and demo share."""
+    p.add_argument("--connect", required=True, metavar="URL",
+                   help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, DEVICE,BAUD, "
+                        f"or a .tlog/.mcap file{what}")
+    add_scenario_options(p)
+    p.add_argument("--filter", default="20,12,10", help="filters to run side by side (default 20,12,10)")
+    p.add_argument("--record", metavar="FILE.mcap", help="record everything to MCAP (flushed twice a second)")
+
+
+def parse_speed(text: str, option: str) -> float | None:
+    """A speed-up against real time: a positive number, or 'max' (None: as fast as possible)."""
+    from ..errors import UsageError
+
+    if text == "max":
+        return None
+    try:
+        rate = float(text)
+    except ValueError:
+        raise UsageError(f"{option}: expected a number or 'max', got {text!r}") from None
+    if not rate > 0:
+        raise UsageError(f"{option}: must be positive, got {text}")
+    return rate

@@ -24,7 +24,6 @@ from .. import report
 from ..filters import parse_filters
 from ..gateway import Gateway, Snapshot
 from . import common
-from .sim import parse_rate
 from .tui import add_dashboard_options, station_truth, wait_bound
 
 HELP = "simulated aircraft and the dashboard in one command (10x faster than real time by default)"
@@ -146,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
     from tui.app import VorcalApp  # Textual only loads for the dashboard commands
 
     s = common.scenario_from(args)
-    parse_rate(args.rate)  # a bad --rate is a usage error here, not a dead child
+    common.parse_speed(args.rate, "--rate")  # a bad --rate is a usage error here, not a dead child
     signing = None
     if args.signing_key:
         from .. import link

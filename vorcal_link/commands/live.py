@@ -17,12 +17,7 @@ HELP = "run the gateway on a MAVLink link: filters, live VOR error profile, reco
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", required=True, metavar="URL",
-                   help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, DEVICE,BAUD, "
-                        "or a .tlog/.mcap file")
-    common.add_scenario_options(p)
-    p.add_argument("--filter", default="20,12,10", help="filters to run side by side (default 20,12,10)")
-    p.add_argument("--record", metavar="FILE.mcap", help="record everything to MCAP (flushed twice a second)")
+    common.add_source_options(p)
     p.add_argument("--tlog", metavar="FILE", help="record the raw MAVLink stream as a tlog")
     p.add_argument("--forward", metavar="URL", help="publish our outputs and the aircraft traffic as MAVLink")
     common.add_signing_options(p)

@@ -24,18 +24,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="stop when the process that started this one goes away (used by vorcal demo)")
 
 
-def parse_rate(text: str) -> float | None:
-    if text == "max":
-        return None
-    try:
-        rate = float(text)
-    except ValueError:
-        raise UsageError(f"--rate: expected a number or 'max', got {text!r}") from None
-    if rate <= 0:
-        raise UsageError(f"--rate: must be positive, got {text}")
-    return rate
-
-
 def run(args: argparse.Namespace) -> int:
     from sim.endpoint import run_endpoint
     from sim.faults import parse_faults
@@ -43,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     from ..link import parse_connection
 
     s = common.scenario_from(args)
-    rate = parse_rate(args.rate)
+    rate = common.parse_speed(args.rate, "--rate")
     faults = parse_faults(args.faults) if args.faults else None
     if faults is not None and parse_connection(args.out).is_file:
         raise UsageError("--faults: link faults apply to network outputs, not to a file")

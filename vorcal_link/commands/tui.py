@@ -22,12 +22,7 @@ BIND_TIMEOUT_S = 5.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", required=True, metavar="URL",
-                   help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, DEVICE,BAUD, "
-                        "or a .tlog/.mcap file to replay")
-    common.add_scenario_options(p)
-    p.add_argument("--filter", default="20,12,10", help="filters to run side by side (default 20,12,10)")
-    p.add_argument("--record", metavar="FILE.mcap", help="record everything to MCAP from the start")
+    common.add_source_options(p, " to replay")
     common.add_signing_options(p)
     p.add_argument("--replay-rate", metavar="X",
                    help=f"a log replays at X times real time, or 'max' for as fast as possible "
@@ -50,15 +45,7 @@ def replay_rate(text: str | None, is_file: bool) -> float | None:
         return LOG_REPLAY_RATE if is_file else None
     if not is_file:
         raise UsageError("--replay-rate applies to .tlog/.mcap files only")
-    if text == "max":
-        return None
-    try:
-        rate = float(text)
-    except ValueError:
-        raise UsageError(f"--replay-rate: expected a number or 'max', got {text!r}") from None
-    if rate <= 0:
-        raise UsageError(f"--replay-rate: must be positive, got {text}")
-    return rate
+    return common.parse_speed(text, "--replay-rate")
 
 
 def station_truth(s: Scenario) -> Callable[[Any], Any] | None:
