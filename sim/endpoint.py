@@ -149,6 +149,7 @@ def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: 
     """Send the sortie to ``url`` paced at ``rate`` x real time (None: as fast as possible).
     A ``.tlog`` path is written directly, with the aircraft's time as the record time."""
     import os
+    import socket
     import time
 
     from vorcal_link import dialect, link, logs
@@ -168,13 +169,25 @@ def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: 
         conn = link.open_mavlink(url, input=False, source_system=1, source_component=1, signing=signing)
         mav = conn.mav
         sink = FaultyLink(conn, faults) if faults is not None else None
+        if sink is not None and rate is not None:
+            sink.time_scale = 1.0 / rate  # a delay is sortie time: the same link at any rate
+
+        raw_write = conn.write
+        if spec.kind == "tcp":
+            # pymavlink writes TCP non-blocking and drops what does not fit; a simulator should
+            # be held back by a slow receiver instead (TCP's flow control), so send it all
+            conn.port.setblocking(True)
+            conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 32 * 1024)
+            raw_write = conn.port.sendall
+        if sink is not None:
+            sink.conn_write = raw_write
 
         def write(msg, t: float) -> None:
             data = _pack(mav, msg)
             if sink is not None:
                 sink.send(data, t)
             else:
-                conn.write(data)
+                raw_write(data)
     sent = 0
     wall0 = time.monotonic()
     parent = os.getppid()

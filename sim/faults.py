@@ -2,7 +2,8 @@
 an outage, so the gateway can be tested against a bad radio link.
 
 Spec: ``loss=0.2,dup=0.01,reorder=0.05,delay=0.05:0.02,outage=120:180`` (probabilities per
-packet; delay mean:jitter in seconds of wall time; outage from:to in seconds of sortie time).
+packet; delay mean:jitter and outage from:to in seconds of sortie time, so one spec describes
+the same radio link whatever the simulator's --rate).
 """
 
 from __future__ import annotations
@@ -66,11 +67,13 @@ class FaultyLink:
 
     def __init__(self, conn: Any, spec: FaultSpec):
         self.conn, self.spec = conn, spec
+        self.conn_write = conn.write
         self.rng = np.random.default_rng(spec.seed)
         self.held: bytes | None = None
         self.queue: list[tuple[float, int, bytes]] = []
         self.counter = 0
         self.stats = {"sent": 0, "lost": 0, "duplicated": 0, "reordered": 0, "outage": 0}
+        self.time_scale = 1.0  # wall seconds per sortie second (1 / rate)
 
     def send(self, data: bytes, t_sortie: float) -> None:
         sp = self.spec
@@ -96,14 +99,14 @@ class FaultyLink:
     def _emit(self, data: bytes) -> None:
         sp = self.spec
         if sp.delay_s or sp.jitter_s:
-            d = max(0.0, sp.delay_s + sp.jitter_s * self.rng.standard_normal())
+            d = max(0.0, sp.delay_s + sp.jitter_s * self.rng.standard_normal()) * self.time_scale
             self.counter += 1
             heapq.heappush(self.queue, (time.monotonic() + d, self.counter, data))
         else:
             self._write(data)
 
     def _write(self, data: bytes) -> None:
-        self.conn.write(data)
+        self.conn_write(data)
         self.stats["sent"] += 1
 
     def _release(self) -> None:

@@ -53,6 +53,7 @@ class LinkError(VorcalError):
 
 KINDS = ("udpin", "udpout", "tcp", "tcpin", "serial", "tlog", "mcap")
 UDP_RCVBUF = 8 * 1024 * 1024
+TCP_RCVBUF = 128 * 1024
 DEFAULT_BAUD = 57600  # MAVProxy's default for serial masters
 _NET_PREFIXES = ("udpin", "udpout", "udp", "tcpin", "tcp")
 _LISTENING = ("udpin", "tcpin")
@@ -327,12 +328,17 @@ def open_mavlink(
         raise LinkError(f"cannot open {spec.url!r}: {exc} (serial links need pyserial)") from None
     except Exception as exc:  # socket, serial and mmap errors: one line for the user
         raise LinkError(f"cannot open {spec.url!r}: {exc}") from None
-    if spec.kind in ("udpin", "udpout") and hasattr(conn, "port"):
-        # a burst (a log replayed fast, a busy host) must queue in the kernel, not be dropped
-        try:
+    try:
+        if spec.kind in ("udpin", "udpout"):
+            # a burst (a log replayed fast, a busy host) must queue in the kernel, not be dropped
             conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF)
-        except OSError:
-            pass
+        elif spec.kind in ("tcp", "tcpin"):
+            # TCP never drops; a bounded window makes a fast sender wait instead of filling
+            # megabytes of kernel buffer that the dashboard would then be seconds behind
+            sock = conn.listen if spec.kind == "tcpin" else conn.port
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, TCP_RCVBUF)
+    except (OSError, AttributeError):
+        pass
     if signing is not None:
         apply_signing(conn, signing)
     return conn
@@ -366,6 +372,7 @@ REJECT_REASONS = (
     "non_finite",
     "out_of_range",
     "time_backwards",
+    "time_jump",
     "duplicate",
 )
 
@@ -404,6 +411,7 @@ _TIME_FIELD = {
     "VORCAL_FILTER_STATUS": "time_usec",
     "VORCAL_PROFILE_POINT": "time_usec",
 }
+_TIME_SCALE = {"time_boot_ms": 1e-3, "time_usec": 1e-6}  # to seconds
 # Fields that split one message type into independent time streams (per filter, per bin).
 _STREAM_FIELDS = {
     "VORCAL_FILTER_STATUS": ("filter_states",),
@@ -490,12 +498,21 @@ class ValidatorState:
     A sender that reboots restarts its clock near zero; after ``restart_after`` consecutive,
     increasing timestamps that are all behind the last accepted one, the stream is re-based
     instead of being rejected forever. Messages until then count as time_backwards.
+
+    A timestamp more than ``max_jump_s`` ahead of the stream's last one is refused as time_jump
+    unless the next message of the stream confirms the new time: one corrupt or forged time
+    field must not drag the pipeline days ahead (it would propagate its filters through every
+    step of the gap, and ignore the genuine messages that follow). After a real gap that long
+    the stream loses its first message only.
     """
 
     restart_after: int = 5
+    max_jump_s: float = 600.0
     last: dict[tuple, tuple[int, bytes]] = field(default_factory=dict)
     backwards: dict[tuple, tuple[int, int]] = field(default_factory=dict)
+    ahead: dict[tuple, int] = field(default_factory=dict)
     restarts: int = 0
+    jumps: int = 0
 
 
 def validate(msg: Any, state: ValidatorState) -> str | None:
@@ -531,7 +548,14 @@ def validate(msg: Any, state: ValidatorState) -> str | None:
             state.restarts += 1
         elif t == prev_t and payload == prev_payload:
             return "duplicate"
+        elif (t - prev_t) * _TIME_SCALE[tfield] > state.max_jump_s:
+            cand = state.ahead.get(key)
+            if cand is None or not cand < t <= cand + state.max_jump_s / _TIME_SCALE[tfield]:
+                state.ahead[key] = t
+                return "time_jump"
+            state.jumps += 1
     state.backwards.pop(key, None)
+    state.ahead.pop(key, None)
     state.last[key] = (t, payload)
     return None
 
@@ -892,13 +916,24 @@ class MavlinkReceiver:
             out.append((t, m))
 
     def _track_seq(self, m: Any) -> None:
+        """Count sequence gaps as losses. A packet up to half the sequence space behind the
+        newest one arrived late (reordered): it fills a gap counted before, it is no loss of
+        255 packets; seq == last is a duplicated frame."""
         src = (m.get_srcSystem(), m.get_srcComponent())
         seq = m.get_seq()
         last = self._last_seq.get(src)
-        if last is not None and seq != last:  # seq == last: a duplicated frame, not a loss
-            self._seq_lost[src] += (seq - last - 1) % 256
-        self._last_seq[src] = seq
         self._seq_received[src] += 1
+        if last is None:
+            self._last_seq[src] = seq
+            return
+        ahead = (seq - last) % 256
+        if ahead == 0:
+            return
+        if ahead < 128:
+            self._seq_lost[src] += ahead - 1
+            self._last_seq[src] = seq
+        elif self._seq_lost[src] > 0:
+            self._seq_lost[src] -= 1
 
     def _count_rate(self, mtype: str, t: float) -> None:
         times = self._times.get(mtype)

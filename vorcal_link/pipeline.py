@@ -213,7 +213,8 @@ class Pipeline:
         self.pending: dict[int, dict[str, Any]] = {}
         self.vor_queue: deque[tuple[float, float]] = deque()
         self.vor_samples: list[VorSample] = []
-        self.events: list[dict] = []
+        self.events: list[dict] = []  # produced since the last feed returned
+        self.notice_counts: dict[tuple[str, str], int] = {}  # (level, text) -> times, for reports
         self.truth: deque[tuple[float, float, float]] = deque(maxlen=600)
         self.last_measurement_t: float | None = None
         self.in_outage = False
@@ -229,30 +230,18 @@ class Pipeline:
     # ------------------------------------------------------------------ input
 
     def feed(self, msg: Any) -> list[dict]:
-        """Take one decoded message; return the events it produced (also kept in ``events``)."""
-        self.message_count += 1
-        kind = msg.get_type()
-        handler = PIPELINE_HANDLERS.get(kind)
-        if handler is None:
-            return []
-        before = len(self.events)
-        handler(self, msg)
-        self._advance()
-        return self.events[before:]
+        """Take one decoded message; return the events it produced."""
+        return self.feed_many((msg,))
 
     def feed_many(self, msgs) -> list[dict]:
         """Take a batch of messages, then process once: VOR samples between two filter
-        instants are then handled together (the offline path)."""
-        before = len(self.events)
+        instants are then handled together (the offline path). Returns the new events."""
         for msg in msgs:
             self.message_count += 1
             handler = PIPELINE_HANDLERS.get(msg.get_type())
             if handler is not None:
                 handler(self, msg)
         self._advance()
-        return self.events[before:]
-
-    def drain_events(self) -> list[dict]:
         out, self.events = self.events, []
         return out
 
@@ -499,6 +488,8 @@ class Pipeline:
         return self.truth[best][1], self.truth[best][2]
 
     def _notice(self, t: float, level: str, text: str) -> None:
+        key = (level, text)
+        self.notice_counts[key] = self.notice_counts.get(key, 0) + 1
         self.events.append(Notice(t, level, text).event())
 
     # ------------------------------------------------------------------ output

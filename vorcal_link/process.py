@@ -20,7 +20,8 @@ def summarise(pipeline: Pipeline, smoothed: bool) -> dict:
     smooth = pipeline.smoothed_profiles() if smoothed else {}
     out: dict = {"station": s.station.ident, "declination_deg": s.station.declination_deg,
                  "messages": pipeline.message_count, "circuits": pipeline.circuits,
-                 "elapsed_s": pipeline.elapsed_s, "bin_deg": s.calibration.bin_deg, "filters": {}}
+                 "elapsed_s": pipeline.elapsed_s, "bin_deg": s.calibration.bin_deg, "filters": {},
+                 "notices": [{"level": lv, "text": tx, "count": n} for (lv, tx), n in pipeline.notice_counts.items()]}
     for name, table in filtered.items():
         tr = pipeline.tracks[name]
         entry: dict = {"states": list(tr.filt.design.keep), "profile": table}
@@ -83,6 +84,13 @@ def markdown(doc: dict) -> str:
         ["filter", "bins", "sigma_cal now (deg)", "alignment (deg)", "gated", "NIS/dof",
          "bins vs truth: rms / mean sigma / within 3 sigma"],
         rows))
+    warnings = [n for n in doc["notices"] if n["level"] in ("warning", "error")]
+    diverged = [name for name, f in doc["filters"].items() if (f.get("status") or {}).get("diverged")]
+    if warnings or diverged:
+        lines += ["", "## Warnings", ""]
+        lines += [f"- **{name}-state filter diverged**: do not use its profile." for name in diverged]
+        lines += [f"- {n['level']}: {n['text']}" + (f" ({n['count']} times)" if n["count"] > 1 else "")
+                  for n in warnings]
     for name, f in doc["filters"].items():
         for key in ("smoothed", "filtered"):
             fit, tol = f.get(f"fit_{key}"), f.get(f"tolerances_{key}")

@@ -43,8 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_dashboard_options(p)
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
 
@@ -109,7 +109,7 @@ class SimProcess:
 
 
 def sim_argv(args: argparse.Namespace, port: int) -> list[str]:
-    argv = [sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"udpout:127.0.0.1:{port}", "--rate", args.rate,
+    argv = [sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"tcp:127.0.0.1:{port}", "--rate", args.rate,
             "--exit-with-parent"]
     if args.scenario:
         argv += ["--scenario", args.scenario]
@@ -151,11 +151,13 @@ def run(args: argparse.Namespace) -> int:
         from .. import link
 
         signing = link.SigningConfig(link.load_signing_key(args.signing_key))
-    port = free_udp_port()
-    gw = Gateway(s, f"udpin:127.0.0.1:{port}", designs=parse_filters(args.filter), signing=signing,
+    # TCP on loopback: its flow control holds the simulator back if the dashboard falls behind
+    # (at --rate max the simulator outruns any UDP receiver in Python, and UDP would drop)
+    port = free_tcp_port()
+    gw = Gateway(s, f"tcpin:127.0.0.1:{port}", designs=parse_filters(args.filter), signing=signing,
                  record=args.record, truth_profile=station_truth(s))
     sim = SimProcess(sim_argv(args, port))
-    app = VorcalApp(gw, out_dir=args.out, source_label=f"simulator on udp 127.0.0.1:{port}",
+    app = VorcalApp(gw, out_dir=args.out, source_label=f"simulator on tcp 127.0.0.1:{port}",
                     sim_status=sim.status, quit_after_s=args.headless, start_gateway=False)
 
     def on_sigterm(signum: int, frame: object) -> None:
