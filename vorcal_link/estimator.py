@@ -20,9 +20,10 @@ from . import kalman, model
 from .config import Scenario
 from .filters import FilterDesign, filter_indices, gain_mask, measurement_model, process_model
 
-RELINEARISE_M = 1.0
-"""Iterate the update only while it moves the position by more than this (after the first
-update or two the range is linear to millimetres over the correction)."""
+RELINEARISE_M = 10.0
+"""Iterate the update only while it moves the position by more than this: the range bends by
+d^2 / 2R over a correction d, which is 5 mm for 10 m at 10 km, far inside the 5 m range noise.
+After the first update or two a single pass is enough."""
 
 
 @dataclass
