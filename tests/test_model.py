@@ -216,3 +216,13 @@ def test_taylor_discretisation_equals_scipy_expm():
         E = scipy.linalg.expm(M * dt)
         np.testing.assert_allclose(Phi, E[n:, n:].T, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(Qd, Phi @ E[:n, n:], rtol=1e-10, atol=1e-22)
+
+
+def test_gate_threshold_is_the_chi_square_quantile():
+    from scipy.stats import chi2
+
+    from vorcal_link import kalman
+
+    for p, dof in ((0.9999, 1), (0.99, 3), (0.5, 2)):
+        assert kalman.gate_threshold(p, dof) == pytest.approx(chi2.ppf(p, dof), rel=1e-12)
+    assert kalman.gate_threshold(0.0) == np.inf

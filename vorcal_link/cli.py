@@ -18,7 +18,7 @@ import sys  # noqa: E402
 
 from .errors import VorcalError  # noqa: E402
 
-# name -> module under vorcal_link.commands; imported only when that command runs
+# name -> module under vorcal_link.commands (each imports the simulator or Textual only inside run)
 COMMANDS = {
     "demo": "demo",
     "covariance": "covariance",
@@ -31,15 +31,8 @@ COMMANDS = {
 }
 
 
-def _available() -> dict[str, object]:
-    mods = {}
-    for name, mod in COMMANDS.items():
-        try:
-            mods[name] = importlib.import_module(f"vorcal_link.commands.{mod}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"vorcal_link.commands.{mod}":
-                raise
-    return mods
+def _modules() -> dict[str, object]:
+    return {name: importlib.import_module(f"vorcal_link.commands.{mod}") for name, mod in COMMANDS.items()}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"vorcal {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, mod in _available().items():
+    for name, mod in _modules().items():
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
         mod.add_arguments(p)
         p.set_defaults(run=mod.run)

@@ -138,7 +138,7 @@ class FilterConfig:
     """How reduced filters handle dropped states: noise (added process and measurement
     noise) or consider (Schmidt: carried in the covariance, never updated)."""
     gate_probability: float = 0.9999
-    """Innovation gate: chi-square probability per measurement component."""
+    """Innovation gate: chi-square probability per measurement component (0 turns it off)."""
     added_noise_horizon_s: float = 600.0
     """Dropped Markov states become white noise of intensity 2 sigma^2 min(T, horizon)."""
 

@@ -7,7 +7,7 @@ only) and the batched Monte Carlo, so there is one implementation of the filter 
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 
 def predict(x: np.ndarray | None, P: np.ndarray, Phi: np.ndarray, Qd: np.ndarray):
@@ -36,7 +36,8 @@ def joseph(P: np.ndarray, K: np.ndarray, D: np.ndarray, R: np.ndarray) -> np.nda
 
 def gate_threshold(probability: float, dof: int = 1) -> float:
     """Chi-square value that a consistent normalised innovation exceeds with 1 - probability."""
-    return float(chi2.ppf(probability, dof)) if probability > 0 else np.inf
+    # chdtri is the inverse survival function: the same as chi2.ppf, without importing scipy.stats
+    return float(chdtri(dof, 1.0 - probability)) if probability > 0 else np.inf
 
 
 def gated_update(x, P, y, D, R, threshold: float, gain_mask: np.ndarray | None = None):
