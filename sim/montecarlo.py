@@ -51,7 +51,6 @@ from vorcal_link.filters import (
     DESIGNS,
     FilterDesign,
     ModelSeries,
-    filter_series,
     full_series,
     gain_mask,
     state_selection,
@@ -385,10 +384,11 @@ def _setup(s: Scenario, designs: list[FilterDesign], kind: str) -> tuple[_Setup,
     measured = analysis.measurement_schedule(s, traj)
     epochs = np.flatnonzero(measured)
     bearing, rho = traj.bearing_from(model.Station.from_scenario(s))
-    cov = analysis.analyse(s, traj, designs)
+    truth = full_series(s, traj, s.truth.model)
+    cov = analysis.analyse(s, traj, designs, truth=truth)
     per = {}
     for d in designs:
-        fs = filter_series(s, traj, d)
+        fs = cov[d.name].series
         Phi, Qd = interval_transitions(fs.Phi, fs.Qd, epochs)
         claimed = cov[d.name].claimed
         per[d.name] = {
@@ -397,7 +397,7 @@ def _setup(s: Scenario, designs: list[FilterDesign], kind: str) -> tuple[_Setup,
             "gains": np.stack([claimed.gains[k] for k in epochs]), "S": state_selection(s, d),
             "mask": gain_mask(s, d),
         }
-    truth = full_series(s, traj, s.truth.model) if kind == "linear" else None
+    truth = truth if kind == "linear" else None
     circuits = analysis.bearing_progress(s, traj)[epochs] / 360.0
     return _Setup(traj, epochs, bearing[epochs], rho[epochs], circuits, truth, per), cov
 

@@ -161,6 +161,7 @@ class FilterResult:
     cal_sigma_post_deg: np.ndarray
     cal_sigma_true_prior_deg: np.ndarray
     cal_sigma_true_post_deg: np.ndarray
+    series: ModelSeries | None = None  # the filter's own model along the sortie
 
     def position_sigma(self, which: str = "true") -> tuple[np.ndarray, np.ndarray]:
         run = self.true if which == "true" else self.claimed
@@ -176,16 +177,18 @@ class Geometry:
 
 
 def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = None,
-            gains_from: dict[str, CovarianceRun] | None = None) -> dict[str, FilterResult]:
+            gains_from: dict[str, CovarianceRun] | None = None,
+            truth: ModelSeries | None = None) -> dict[str, FilterResult]:
     """Run (a)-(d) for each design on ``traj``.
 
     The truth is the full 20-state model with ``truth.model`` dynamics; each filter uses its own
     model (``filter.model``, its state selection, the treatment of dropped states). With
     ``gains_from`` the filters do not compute gains: they reuse stored ones (fixed-gain
-    analysis, the paper's "modelling error" sensitivity).
+    analysis, the paper's "modelling error" sensitivity). ``truth`` may pass the truth model
+    when the caller has built it already.
     """
     designs = designs or list(DESIGNS.values())
-    truth = full_series(s, traj, s.truth.model)
+    truth = full_series(s, traj, s.truth.model) if truth is None else truth
     measured = measurement_schedule(s, traj)
     bearing, rng = traj.bearing_from(model.Station.from_scenario(s))
     out = {}
@@ -203,6 +206,7 @@ def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = 
             cal_sigma_post_deg=cal_sigma_deg(claimed.post[:, :2, :2], bearing, rng),
             cal_sigma_true_prior_deg=cal_sigma_deg(true.prior[:, :2, :2], bearing, rng),
             cal_sigma_true_post_deg=cal_sigma_deg(true.post[:, :2, :2], bearing, rng),
+            series=filt,
         )
     return out
 
