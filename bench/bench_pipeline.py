@@ -78,11 +78,11 @@ class StampingGateway(Gateway):
 
     arrivals: dict[float, float]
 
-    def _handle(self, batch, wall):
+    def _handle(self, batch):
         for t_recv, msg in batch:
             if msg.get_type() == "VORCAL_LASER_RANGE":
                 self.arrivals[round(msg.time_usec / 1e6, 3)] = t_recv
-        super()._handle(batch, wall)
+        super()._handle(batch)
 
 
 def live(seconds: float) -> None:

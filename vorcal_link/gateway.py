@@ -186,7 +186,7 @@ class Gateway:
             with self._rx_lock:
                 batch = self._receiver.poll(0.1)
             if batch or (self._held and not self._pause.is_set()):
-                self._handle(batch, wall=True)
+                self._handle(batch)
             if self._receiver.eof:
                 break
 
@@ -219,18 +219,18 @@ class Gateway:
                     t0_wall = time.monotonic() if t0_wall is None else t0_wall
                     lag = (rec.t_unix_s - t0_log) / self.replay_rate - (time.monotonic() - t0_wall)
                     if lag > 0.02:
-                        self._handle(batch, wall=False)
+                        self._handle(batch)
                         batch = []
                         time.sleep(lag)
                 if len(batch) >= 500:
-                    self._handle(batch, wall=False)
+                    self._handle(batch)
                     batch = []
-            self._handle(batch, wall=False)
+            self._handle(batch)
         finally:
             self.log_stats = getattr(it, "stats", None)
             it.close()
 
-    def _handle(self, batch: list[tuple[float, Any]], wall: bool) -> None:
+    def _handle(self, batch: list[tuple[float, Any]]) -> None:
         """Record everything at once; process it unless paused (then it waits, in order).
 
         The lock is taken per chunk of messages, so a display's snapshot never waits long.
