@@ -34,6 +34,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
+from pymavlink import mavutil  # noqa: E402
+
 from vorcal_link import config, dialect, link, logs  # noqa: E402
 from vorcal_link.config import Scenario  # noqa: E402
 from vorcal_link.pipeline import Pipeline  # noqa: E402
@@ -52,15 +54,46 @@ _FMT_TOKEN = re.compile(r"(\d*)([a-zA-Z?])")
 # ---------------------------------------------------------------------------------------------
 
 
-def sortie_frames(s: Scenario, seconds: float | None = None, seed: int = 1) -> list[bytes]:
-    """Every packet a simulated aircraft sends in the first ``seconds`` of scenario ``s``."""
+FUZZ_KEY = bytes(range(100, 132))
+
+
+def sortie_frames(s: Scenario, seconds: float | None = None, seed: int = 1, key: bytes | None = None,
+                  t_sign: float = 1.7e9) -> list[bytes]:
+    """Every packet a simulated aircraft sends in the first ``seconds`` of scenario ``s``,
+    signed with ``key`` if one is given (signature clock starting at Unix time ``t_sign``)."""
     from sim.endpoint import encode, sortie_streams
 
     mav = MOD.MAVLink(None, srcSystem=1, srcComponent=1)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = 1
+        mav.signing.timestamp = int((t_sign - 1420070400) * 1e5)  # 10 us units since 2015
     out: list[bytes] = []
     for e in sortie_streams(s, seconds, seed):
         for m in encode(mav, e, s, 1.7e9):
             out.append(bytes(m.pack(mav)))
+    return out
+
+
+def sign_frames(frames: Iterable[bytes], key: bytes, t_sign: float) -> list[bytes]:
+    """The same packets (sender, sequence and fields kept) signed with ``key``; what does not
+    decode is passed on as it is."""
+    mav = MOD.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav.signing.secret_key = key
+    mav.signing.sign_outgoing = True
+    mav.signing.link_id = 1
+    mav.signing.timestamp = int((t_sign - 1420070400) * 1e5)
+    dec = MOD.MAVLink(None)
+    out = []
+    for f in frames:
+        try:
+            m = dec.decode(bytearray(f))
+        except Exception:
+            out.append(f)
+            continue
+        mav.seq, mav.srcSystem, mav.srcComponent = f[4], f[5], f[6]
+        out.append(bytes(m.pack(mav)))
     return out
 
 
@@ -244,6 +277,8 @@ class ByteFeed:
     def recv(self, n: int | None = None) -> bytes:
         return self.chunks.popleft() if self.chunks else b""
 
+    setup_signing = mavutil.mavfile.setup_signing  # only touches self.mav
+
     def post_message(self, msg: Any) -> None:
         pass
 
@@ -254,11 +289,14 @@ class ByteFeed:
         pass
 
 
-def make_receiver(chunks: Iterable[bytes], datagrams: bool = True,
-                  validator: link.ValidatorState | None = None) -> link.MavlinkReceiver:
+def make_receiver(chunks: Iterable[bytes], datagrams: bool = True, validator: link.ValidatorState | None = None,
+                  key: bytes | None = None) -> link.MavlinkReceiver:
     """A real MavlinkReceiver over prepared bytes; ``datagrams`` gives it UDP semantics (a frame
-    cut at a datagram's end is dropped, not joined to the next one)."""
-    rx = link.MavlinkReceiver(ByteFeed(chunks), max_batch=1 << 30)
+    cut at a datagram's end is dropped, not joined to the next one); ``key`` turns signing on."""
+    conn = ByteFeed(chunks)
+    if key is not None:
+        link.apply_signing(conn, link.SigningConfig(key))
+    rx = link.MavlinkReceiver(conn, max_batch=1 << 30)
     rx._is_udp = datagrams  # the receiver keys its datagram handling on the mavutil class
     if validator is not None:
         rx.validator = validator
@@ -291,13 +329,16 @@ def state_problems(p: Pipeline) -> list[str]:
 
 
 def run_case(pipeline: Pipeline, chunks: Iterable[bytes], datagrams: bool = True,
-             validator: link.ValidatorState | None = None, result: CaseResult | None = None) -> CaseResult:
-    """Bytes -> receiver (decode, signing, validation) -> pipeline, as the gateway does it."""
-    res = result or CaseResult()
-    rx = make_receiver(chunks, datagrams, validator)
+             validator: link.ValidatorState | None = None, key: bytes | None = None) -> CaseResult:
+    """Bytes -> receiver (decode, signing, validation) -> pipeline, as the gateway does it.
+    With a ``key``, anything unsigned that got through is a failure as well."""
+    res = CaseResult()
+    rx = make_receiver(chunks, datagrams, validator, key)
     try:
         while rx.conn.chunks:
             batch = rx.poll(0.0)
+            if key is not None and any(not getattr(m, "_signed", False) for _, m in batch):
+                res.failures.append("an unsigned message got through with signing on")
             if batch:
                 for ev in pipeline.feed_many(m for _, m in batch):
                     res.events[ev["type"] if ev["type"] != "notice" else f"notice:{ev['level']}"] += 1
@@ -350,19 +391,25 @@ def warm_start(warm_s: float = 8.0, window_s: float = 3.0, seed: int = 1) -> War
 # ---------------------------------------------------------------------------------------------
 
 
-def heavy(cases: int, seed: int, mutate_fraction: float = 0.2, log: Any = print) -> dict[str, Any]:
-    """Whole sorties, each with ``mutate_fraction`` of its packets mutated, until ``cases``
-    mutations have gone through; a fresh pipeline per sortie, as a restarted gateway would."""
+def heavy(cases: int, seed: int, mutate_fraction: float = 0.2, log: Any = print,
+          sortie_s: float | None = None) -> dict[str, Any]:
+    """Whole sorties (or their first ``sortie_s`` seconds), each with ``mutate_fraction`` of its
+    packets mutated, until ``cases`` mutations have gone through; a fresh pipeline per sortie,
+    as a restarted gateway would have."""
     s = fuzz_scenario()
-    corpus = sortie_frames(s, None, seed)
+    plain = sortie_frames(s, sortie_s, seed)
     rng = random.Random(seed)
+    signed_passes = 0
     by_op: Counter = Counter()
     total = CaseResult()
     failures: list[str] = []
     done = passes = 0
     t0 = time.monotonic()
     while done < cases:
-        frames = list(corpus)
+        signed = passes % 3 == 2  # every third sortie signed, checked with the key
+        signed_passes += signed
+        # signed afresh: a receiver refuses signatures more than a minute older than its clock
+        frames = sign_frames(plain, FUZZ_KEY, time.time()) if signed else list(plain)
         k = min(cases - done, max(1, int(len(frames) * mutate_fraction)))
         for _ in range(k):
             op, i, a, b, v = random_mutation(rng)
@@ -372,7 +419,7 @@ def heavy(cases: int, seed: int, mutate_fraction: float = 0.2, log: Any = print)
         passes += 1
         datagrams = passes % 4 != 0  # every fourth sortie as a byte stream (TCP, serial)
         chunks = frames if datagrams else _stream_chunks(frames, rng)
-        res = run_case(Pipeline(s), chunks, datagrams)
+        res = run_case(Pipeline(s), chunks, datagrams, key=FUZZ_KEY if signed else None)
         total.accepted += res.accepted
         total.rejects.update(res.rejects)
         total.events.update(res.events)
@@ -380,7 +427,8 @@ def heavy(cases: int, seed: int, mutate_fraction: float = 0.2, log: Any = print)
         log(f"sortie {passes}: {done}/{cases} cases, {res.accepted} accepted, "
             f"{sum(res.rejects.values())} rejected, {len(res.failures)} failures "
             f"({time.monotonic() - t0:.0f} s)")
-    return {"cases": done, "sorties": passes, "packets_per_sortie": len(corpus), "by_op": dict(by_op),
+    return {"cases": done, "sorties": passes, "signed_sorties": signed_passes,
+            "packets_per_sortie": len(plain), "by_op": dict(by_op),
             "accepted": total.accepted, "rejects": dict(total.rejects), "events": dict(total.events),
             "failures": failures, "seconds": time.monotonic() - t0}
 
@@ -402,8 +450,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fraction", type=float, default=0.2, help="share of a sortie's packets mutated")
     args = ap.parse_args(argv)
     r = heavy(args.cases, args.seed, args.fraction)
-    print(f"\n{r['cases']} mutations over {r['sorties']} sorties of {r['packets_per_sortie']} packets "
-          f"in {r['seconds']:.0f} s")
+    print(f"\n{r['cases']} mutations over {r['sorties']} sorties ({r['signed_sorties']} signed) of "
+          f"{r['packets_per_sortie']} packets in {r['seconds']:.0f} s")
     print("mutations: " + ", ".join(f"{k} {v}" for k, v in sorted(r["by_op"].items())))
     print(f"accepted: {r['accepted']}")
     print("rejected: " + ", ".join(f"{k} {v}" for k, v in sorted(r["rejects"].items())))

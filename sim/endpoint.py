@@ -143,6 +143,31 @@ def _pack(mav, msg) -> bytes:
     return data
 
 
+def _tcpin_writer(conn):
+    """Write for a TCP server endpoint: take a waiting client first, and when it goes away
+    wait for the next. pymavlink only accepts inside recv(), which a sender never calls, so
+    without this a ``tcpin:`` simulator sends nothing. What is sent with no client is lost, as
+    it would be on a radio link nobody listens to."""
+    import socket
+
+    def write(data: bytes) -> None:
+        if conn.port is None:
+            try:
+                sock, _ = conn.listen.accept()
+            except OSError:  # nobody is connected yet
+                return
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            sock.setblocking(True)  # held back by a slow client (flow control), as for tcp:
+            conn.port, conn.fd = sock, sock.fileno()
+        try:
+            conn.port.sendall(data)
+        except OSError:
+            conn.port.close()
+            conn.port, conn.fd = None, conn.listen.fileno()
+
+    return write
+
+
 def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: float | None = None,
                  seed: int | None = None, signing=None, faults=None,
                  progress=None, exit_with_parent: bool = False) -> int:
@@ -179,6 +204,8 @@ def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: 
             conn.port.setblocking(True)
             conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 32 * 1024)
             raw_write = conn.port.sendall
+        elif spec.kind == "tcpin":
+            raw_write = _tcpin_writer(conn)
         if sink is not None:
             sink.conn_write = raw_write
 

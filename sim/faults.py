@@ -72,6 +72,7 @@ class FaultyLink:
         self.held: bytes | None = None
         self.queue: list[tuple[float, int, bytes]] = []
         self.counter = 0
+        self.last_due = 0.0
         self.stats = {"sent": 0, "lost": 0, "duplicated": 0, "reordered": 0, "outage": 0}
         self.time_scale = 1.0  # wall seconds per sortie second (1 / rate)
 
@@ -101,7 +102,10 @@ class FaultyLink:
         if sp.delay_s or sp.jitter_s:
             d = max(0.0, sp.delay_s + sp.jitter_s * self.rng.standard_normal()) * self.time_scale
             self.counter += 1
-            heapq.heappush(self.queue, (time.monotonic() + d, self.counter, data))
+            # one link is one queue: jitter delays a packet and the ones behind it, it does not
+            # let a later packet overtake (reordering is the separate ``reorder`` fault)
+            self.last_due = max(time.monotonic() + d, self.last_due)
+            heapq.heappush(self.queue, (self.last_due, self.counter, data))
         else:
             self._write(data)
 

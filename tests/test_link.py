@@ -533,11 +533,15 @@ def test_time_order_and_duplicates():
     assert v(100, range_m=1001.0) is None  # same time, new value: accepted
     assert v(99) == "time_backwards"
     assert v(50, sysid=2) is None  # another sender has its own clock
-    assert v(200) is None
-    # a sender restart: consecutive increasing times behind the last accepted one
+    assert v(200_000_000) is None  # 200 s
+    # a sender restart: consecutive increasing times far (> restart_margin_s) behind the last one
     assert [v(t) for t in (1, 2, 3, 4)] == ["time_backwards", "time_backwards", None, None]
     assert st.restarts == 1
     assert v(2) == "time_backwards"
+    # late packets (less than the margin behind) never pass for a restart, however many
+    assert v(10_000_000) is None
+    assert {v(t) for t in range(9_000_000, 9_000_010)} == {"time_backwards"}
+    assert st.restarts == 1
 
 
 def test_profile_points_are_ordered_per_bin_and_filter():

@@ -226,3 +226,17 @@ def test_gate_threshold_is_the_chi_square_quantile():
     for p, dof in ((0.9999, 1), (0.99, 3), (0.5, 2)):
         assert kalman.gate_threshold(p, dof) == pytest.approx(chi2.ppf(p, dof), rel=1e-12)
     assert kalman.gate_threshold(0.0) == np.inf
+
+
+def test_long_steps_equal_composed_short_steps():
+    """A day-long gap (a clock jump) is discretised by halving and doubling, not overflowed."""
+    A = model.system_matrix(np.radians(60), 0.0, 0.0, 0.0, 0.0, S, "full")
+    Qc = model.process_noise_intensity(S)
+    Phi, Qd = model.discretize(A, Qc, 4 * 3600.0)
+    P1, Q1 = model.discretize(A, Qc, 30.0)
+    P, Q = np.eye(model.N), np.zeros((model.N, model.N))
+    for _ in range(480):
+        P, Q = P1 @ P, P1 @ Q @ P1.T + Q1
+    assert np.isfinite(Phi).all() and np.isfinite(Qd).all()
+    np.testing.assert_allclose(Phi, P, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(np.diag(Qd), np.diag(Q), rtol=1e-6)

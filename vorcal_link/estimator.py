@@ -20,6 +20,11 @@ from . import kalman, model
 from .config import Scenario
 from .filters import FilterDesign, filter_indices, gain_mask, measurement_model, process_model
 
+REACQUIRE_AFTER = 3
+"""A component gated this many times in a row means the filter is wrong, not the sensor (the
+classic case: a reflection on the very first shot, when the 3 km prior cannot gate it, then
+every good shot after it fails the gate). The filter then re-opens its INS covariance to P0."""
+
 RELINEARISE_M = 10.0
 """Iterate the update only while it moves the position by more than this: the range bends by
 d^2 / 2R over a correction d, which is 5 mm for 10 m at 10 km, far inside the 5 m range noise.
@@ -50,6 +55,9 @@ class ErrorStateFilter:
         self.station = model.Station.from_scenario(s)
         self.stats = FilterStats()
         self.gated_per_run = np.zeros((runs, 3), int)
+        self.streak = np.zeros((runs, 3), int)  # consecutive gated updates per component
+        self.reacquired = np.zeros(runs, int)
+        self._P0_ins = P0[:7, :7].copy()
         self._Phi = np.eye(self.n)
         self._Q = np.zeros((self.n, self.n))
         self._mark_Phi = np.eye(self.n)  # transition since the last mark(), for smoothing
@@ -123,6 +131,9 @@ class ErrorStateFilter:
         self.flush()
         z = np.asarray(z, float).reshape(self.runs, 3)
         lat, lon, alt = (np.broadcast_to(np.asarray(a, float), (self.runs,)) for a in (lat, lon, alt))
+        lost = (self.streak >= REACQUIRE_AFTER).any(axis=1)
+        if lost.any():
+            self._reopen(lost)
         x_prior, P_prior = self.x, self.P
         x_i = x_prior
         accept = None
@@ -155,12 +166,25 @@ class ErrorStateFilter:
         self.x = x_i
         self.P = kalman.joseph(P_prior, K, Dm, R)
         rejected = ~accept if available is None else available & ~accept
+        measured = np.ones_like(accept) if available is None else available
+        self.streak = np.where(rejected, self.streak + 1, np.where(measured, 0, self.streak))
         self.gated_per_run += rejected
         self.stats.updates += 1
         self.stats.gated += rejected.sum(axis=0)
         self.stats.last_innovation = innovation
         self.stats.last_nis = nis.sum(axis=-1)
         return accept
+
+    def _reopen(self, runs: np.ndarray) -> None:
+        """Reset the INS-error covariance of ``runs`` to P0 (keeping the estimate), so the next
+        measurement is weighed as at the start of the sortie."""
+        P = self.P[runs]
+        P[:, :7, :] = 0.0
+        P[:, :, :7] = 0.0
+        P[:, :7, :7] = self._P0_ins
+        self.P[runs] = P
+        self.streak[runs] = 0
+        self.reacquired[runs] += 1
 
     def is_positive_definite(self) -> np.ndarray:
         """(runs,) False where the covariance has lost positive definiteness (divergence)."""

@@ -491,13 +491,31 @@ _CHECKS: dict[str, Callable[[Any], str | None]] = {
 }
 
 
+def _bad_length(msg: Any) -> bool:
+    """A MAVLink 2 payload of a type we check that no conforming sender of our dialect makes.
+
+    pymavlink silently cuts a payload that is too long and zero-fills one that is too short.
+    Too long (past the last extension field we know) means another definition of the message.
+    Shorter is MAVLink 2's trailing-zero truncation, which strips *every* trailing zero: a
+    short payload that still ends in a zero byte was cut by something else. This is the
+    C library's MAVLINK_CHECK_MESSAGE_LENGTH, for the channels whose types we know.
+    """
+    buf = msg.get_msgbuf()
+    if not buf or buf[0] != 0xFD or len(buf) < 12:
+        return False
+    n, size = buf[1], type(msg).unpacker.size
+    return n > size or (1 < n < size and buf[9 + n] == 0)
+
+
 @dataclass
 class ValidatorState:
     """Per-stream memory for validate(): last time and payload, and sender-restart detection.
 
     A sender that reboots restarts its clock near zero; after ``restart_after`` consecutive,
-    increasing timestamps that are all behind the last accepted one, the stream is re-based
-    instead of being rejected forever. Messages until then count as time_backwards.
+    increasing timestamps that are all more than ``restart_margin_s`` behind the last accepted
+    one, the stream is re-based instead of being rejected forever. Messages until then count
+    as time_backwards, and so does every packet less than the margin behind: those arrived
+    late (a jittery link), and a run of them must not pass for a reboot.
 
     A timestamp more than ``max_jump_s`` ahead of the stream's last one is refused as time_jump
     unless the next message of the stream confirms the new time: one corrupt or forged time
@@ -507,6 +525,7 @@ class ValidatorState:
     """
 
     restart_after: int = 5
+    restart_margin_s: float = 10.0
     max_jump_s: float = 600.0
     last: dict[tuple, tuple[int, bytes]] = field(default_factory=dict)
     backwards: dict[tuple, tuple[int, int]] = field(default_factory=dict)
@@ -524,6 +543,8 @@ def validate(msg: Any, state: ValidatorState) -> str | None:
     mtype = msg.get_type()
     check = _CHECKS.get(mtype)
     if check is not None:
+        if _bad_length(msg):
+            return "bad_length"
         reason = check(msg)
         if reason is not None:
             return reason
@@ -540,6 +561,8 @@ def validate(msg: Any, state: ValidatorState) -> str | None:
     if prev is not None:
         prev_t, prev_payload = prev
         if t < prev_t:
+            if (prev_t - t) * _TIME_SCALE[tfield] < state.restart_margin_s:
+                return "time_backwards"  # a late (reordered) packet, not a rebooted sender
             streak, last_t = state.backwards.get(key, (0, -1))
             streak = streak + 1 if t > last_t else 1
             if streak < state.restart_after:

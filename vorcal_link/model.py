@@ -166,6 +166,9 @@ def system_matrix(lat, v_n, v_e, f_n, f_e, s: Scenario, model: str = "paper") ->
     return A
 
 
+MAX_VAN_LOAN_S = 60.0
+
+
 def discretize(A: np.ndarray, Q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Transition matrix Phi and discrete process noise Qd over ``dt`` by Van Loan's method.
 
@@ -173,6 +176,15 @@ def discretize(A: np.ndarray, Q: np.ndarray, dt: float) -> tuple[np.ndarray, np.
     matrix exponential, exact for A and Q constant over the step. Over a filter step the power
     series converges in about a dozen terms and is several times cheaper than a general expm.
     """
+    if dt > MAX_VAN_LOAN_S:
+        # the -A block grows like exp(dt / T) for the 5 s baro state: halve the step until it is
+        # short, then double back up, Phi(2h) = Phi(h)^2, Qd(2h) = Phi(h) Qd(h) Phi(h)^T + Qd(h)
+        k = int(np.ceil(np.log2(dt / MAX_VAN_LOAN_S)))
+        Phi, Qd = discretize(A, Q, dt / 2**k)
+        for _ in range(k):
+            Qd = Phi @ Qd @ np.swapaxes(Phi, -1, -2) + Qd
+            Phi = Phi @ Phi
+        return Phi, 0.5 * (Qd + np.swapaxes(Qd, -1, -2))
     n = A.shape[-1]
     Q = np.broadcast_to(Q, A.shape)
     M = np.zeros(A.shape[:-2] + (2 * n, 2 * n))

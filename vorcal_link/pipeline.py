@@ -33,7 +33,7 @@ import numpy as np
 from . import attitude, calibration, geometry, model
 from .analysis import cal_sigma_deg
 from .config import Scenario
-from .estimator import ErrorStateFilter
+from .estimator import REACQUIRE_AFTER, ErrorStateFilter
 from .filters import DESIGNS, FilterDesign
 
 INS_WINDOW_S = 120.0
@@ -194,6 +194,7 @@ class Track:
     true_profile_errors: list[float] = field(default_factory=list)
     truth_residual: calibration.Profile | None = None  # binned (error - true station error), in simulation
     diverged_noted: bool = False
+    reacquired_noted: int = 0
 
 
 class Pipeline:
@@ -267,8 +268,9 @@ class Pipeline:
             p["az"], p["el"] = float(m.azimuth_rad), float(m.elevation_rad)
 
     def _on_vor(self, m: Any) -> None:
-        if m.flags & 1:
-            self.vor_queue.append((m.time_usec / 1e6, float(m.radial_deg) % 360.0))
+        t = m.time_usec / 1e6
+        if m.flags & 1 and (self.t_filter is None or t >= self.t_filter):  # older: too late to place
+            self.vor_queue.append((t, float(m.radial_deg) % 360.0))
 
     def _on_sim_state(self, m: Any) -> None:
         lat = m.lat_int * 1e-7 if getattr(m, "lat_int", 0) else m.lat
@@ -292,6 +294,12 @@ class Pipeline:
         if self.t_filter is None:
             self.t_filter = self.ins.pos_t[0]
         step = self.s.filter.step_s
+        if until - self.t_filter > INS_WINDOW_S:
+            # the clock jumped further than the INS buffer reaches (a confirmed jump, or a
+            # long gap): cross it in one step instead of one propagation per second
+            self._notice(until, "warning", f"time jumped {until - self.t_filter:.0f} s; filters propagated across it")
+            self._propagate_to(math.floor(until / step) * step)
+            self.vor_queue = deque(v for v in self.vor_queue if v[0] >= self.t_filter)
         while True:
             t_meas = self._next_measurement(until + EXTRAPOLATE_S)
             t_vor = self.vor_queue[0][0] if self.vor_queue else math.inf
@@ -299,7 +307,7 @@ class Pipeline:
             t_next = min(t_meas[0] if t_meas else math.inf, t_vor, t_step)
             if t_next > until and not (t_meas and t_meas[0] == t_next):
                 break
-            if t_vor == t_next:
+            if t_vor == t_next and t_vor <= until:
                 horizon = min(t_meas[0] if t_meas else math.inf, t_step, until)
                 batch = []
                 while self.vor_queue and self.vor_queue[0][0] <= horizon:
@@ -372,6 +380,10 @@ class Pipeline:
             accept = f.update(np.where(available, z, 0.0)[None], lat, lon, alt, available=available[None])
             if self.keep_history:
                 self._record_one(tr, t)
+            if f.reacquired[0] > tr.reacquired_noted:
+                tr.reacquired_noted = int(f.reacquired[0])
+                self._notice(t, "error", f"{f.name}-state filter re-acquiring: {REACQUIRE_AFTER} measurements in a "
+                                         "row failed the gate, so its position covariance was reset")
             rejected = available & ~accept[0]
             if rejected.any():
                 names = ", ".join(n for n, r in zip(model.MEASUREMENTS, rejected, strict=True) if r)
