@@ -108,13 +108,16 @@ def live(seconds: float) -> None:
     time.sleep(1.0)
     gw.stop()
     lat = []
-    for t, arrived in gw.arrivals.items():
+    for t, arrived in sorted(gw.arrivals.items()):
         stamps = done.get(t)
         if stamps and len(stamps) == len(gw.pipeline.tracks):
             lat.append(max(stamps) - arrived)
     lat_ms = np.array(lat) * 1e3
     print(f"live latency, laser arrival -> 3 filters updated: n={len(lat_ms)} "
           f"median {np.median(lat_ms):.2f} ms, p99 {np.percentile(lat_ms, 99):.2f} ms, max {lat_ms.max():.2f} ms")
+    rest = lat_ms[1:]  # the first shot iterates the update from the 3 km prior
+    print(f"  after the first shot: median {np.median(rest):.2f} ms, p99 {np.percentile(rest, 99):.2f} ms; "
+          f"first shot {lat_ms[0]:.2f} ms")
 
 
 def main() -> None:

@@ -240,3 +240,14 @@ def test_long_steps_equal_composed_short_steps():
     assert np.isfinite(Phi).all() and np.isfinite(Qd).all()
     np.testing.assert_allclose(Phi, P, rtol=1e-7, atol=1e-9)
     np.testing.assert_allclose(np.diag(Qd), np.diag(Q), rtol=1e-6)
+
+
+def test_divergence_check_finds_a_covariance_that_is_not_positive_definite():
+    from vorcal_link.estimator import ErrorStateFilter
+    from vorcal_link.filters import DESIGNS
+
+    f = ErrorStateFilter(S, DESIGNS["10"], runs=3)
+    assert f.is_positive_definite().all()
+    f.P[1, 0, 0] = -1.0
+    f.P[2, 3, 3] = np.nan
+    assert f.is_positive_definite().tolist() == [True, False, False]

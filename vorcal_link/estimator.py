@@ -189,4 +189,9 @@ class ErrorStateFilter:
     def is_positive_definite(self) -> np.ndarray:
         """(runs,) False where the covariance has lost positive definiteness (divergence)."""
         self.flush()
-        return np.all(np.linalg.eigvalsh(self.P) > 0, axis=-1) & np.all(np.isfinite(self.P), axis=(-2, -1))
+        ok = np.all(np.isfinite(self.P), axis=(-2, -1))
+        try:  # one Cholesky for all runs is the cheap, usual case
+            np.linalg.cholesky(np.where(ok[:, None, None], self.P, np.eye(self.n)))
+            return ok
+        except np.linalg.LinAlgError:
+            return ok & np.all(np.linalg.eigvalsh(np.where(ok[:, None, None], self.P, np.eye(self.n))) > 0, axis=-1)
