@@ -95,12 +95,7 @@ def file_gateway(path: Path, s: config.Scenario | None = None, **kw: Any) -> tup
 
 def drain(gw: Gateway, proc: subprocess.Popen, timeout: float = 180) -> None:
     proc.wait(timeout=timeout)
-    last, quiet = -1, 0
-    while quiet < 3:
-        time.sleep(0.25)
-        n = gw.snapshot().messages
-        quiet = quiet + 1 if n == last else 0
-        last = n
+    gw.wait_idle()
 
 
 def wait_for(cond: Callable[[], bool], timeout: float = 30.0) -> None:

@@ -44,12 +44,7 @@ def finish(gw: Gateway, sim: subprocess.Popen) -> None:
     """Wait for the simulator to end and the gateway to drain what it sent, then stop."""
     try:
         sim.wait(timeout=180)
-        last, quiet = -1, 0
-        while quiet < 3:
-            time.sleep(0.3)
-            n = gw.snapshot().messages
-            quiet = quiet + 1 if n == last else 0
-            last = n
+        gw.wait_idle(0.3)
     finally:
         gw.stop()
     assert sim.returncode == 0, sim.stderr.read().decode()

@@ -70,12 +70,7 @@ def gateway(url: str, s=SCENARIO, **kw) -> Gateway:
 def drain(gw: Gateway, sim: subprocess.Popen, timeout: float = 120) -> None:
     """Wait for the simulator to end and the gateway to go quiet (it has processed all)."""
     sim.wait(timeout=timeout)
-    last, quiet = -1, 0
-    while quiet < 3:
-        time.sleep(0.25)
-        n = gw.snapshot().messages
-        quiet = quiet + 1 if n == last else 0
-        last = n
+    gw.wait_idle()
     assert sim.returncode == 0, sim.stderr.read().decode()
 
 

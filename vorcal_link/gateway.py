@@ -306,6 +306,16 @@ class Gateway:
         if self.on_event is not None:
             self.on_event(ev)
 
+    def wait_idle(self, interval: float = 0.25, polls: int = 3) -> None:
+        """Block until ``polls`` snapshots in a row, ``interval`` apart, show no new message:
+        the source has stopped and everything it sent has been processed."""
+        last, quiet = -1, 0
+        while quiet < polls:
+            time.sleep(interval)
+            n = self.snapshot().messages
+            quiet = quiet + 1 if n == last else 0
+            last = n
+
     # ------------------------------------------------------------------ reading state
 
     def _link_stats(self) -> link.LinkStats | None:
