@@ -136,7 +136,8 @@ class FilterConfig:
     """Use one transition matrix for the whole sortie, built with zero velocity (§6 f)."""
     reduced_treatment: str = "noise"
     """How reduced filters handle dropped states: noise (added process and measurement
-    noise) or consider (Schmidt: carried in the covariance, never updated)."""
+    noise), consider (Schmidt: carried in the covariance, never updated) or drop (ignored).
+    A filter defined in [filters.NAME] may choose its own."""
     gate_probability: float = 0.9999
     """Innovation gate: chi-square probability per measurement component (0 turns it off)."""
     added_noise_horizon_s: float = 600.0
@@ -182,6 +183,21 @@ class CalibrationConfig:
 
 
 @dataclass
+class FilterSpec:
+    """A filter defined by name in the scenario, ``[filters.NAME]``: which states it keeps."""
+
+    keep: list[str] = field(default_factory=list)
+    """States estimated besides the 7 INS errors (every filter keeps those), e.g. ["na_N", "sa_N"]."""
+    treatment: str = ""
+    """noise, consider or drop for the states it leaves out; empty: filter.reduced_treatment."""
+    noise_scale: float = 1.0
+    """Multiplier on the noise the dropped states add (noise treatment): above 1 is cautious."""
+
+
+FILTER_NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
+
+
+@dataclass
 class Scenario:
     ins: InsConfig = field(default_factory=InsConfig)
     baro: BaroConfig = field(default_factory=BaroConfig)
@@ -194,6 +210,8 @@ class Scenario:
     faults: FaultConfig = field(default_factory=FaultConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    filters: dict[str, FilterSpec] = field(default_factory=dict)
+    """User-defined filters by name (``[filters.NAME]``), beside the built-in 20, 12 and 10."""
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -208,7 +226,7 @@ CHOICES = {
     "orbit.direction": ("cw", "ccw"),
     "orbit.pattern": ("circle", "ellipse"),
     "filter.model": ("paper", "full"),
-    "filter.reduced_treatment": ("noise", "consider"),
+    "filter.reduced_treatment": ("noise", "consider", "drop"),
     "truth.model": ("paper", "full"),
     "truth.ins": ("linear", "nonlinear"),
 }
@@ -268,6 +286,9 @@ def apply_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
     out = _deepcopy(scenario)
     for dotted, value in overrides.items():
         section_name, _, key = dotted.partition(".")
+        if section_name == "filters":
+            _set_filter_key(out, dotted, value)
+            continue
         if not key or not hasattr(out, section_name):
             raise ConfigError(f"unknown scenario key '{dotted}'")
         section = getattr(out, section_name)
@@ -277,6 +298,21 @@ def apply_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
         setattr(section, key, _coerce(dotted, value, types[key]))
     validate(out)
     return out
+
+
+def _set_filter_key(out: Scenario, dotted: str, value: Any) -> None:
+    """``filters.NAME.key = value``: creates the filter NAME on its first key."""
+    parts = dotted.split(".")
+    if len(parts) != 3 or not parts[1]:
+        raise ConfigError(f"unknown scenario key '{dotted}' (a filter's keys are filters.NAME.key)")
+    _, name, key = parts
+    if not set(name) <= FILTER_NAME_CHARS:
+        raise ConfigError(f"filters.{name}: a filter name uses only letters, digits, '_' and '-'")
+    types = typing.get_type_hints(FilterSpec)
+    if key not in types:
+        raise ConfigError(f"unknown scenario key '{dotted}' (a filter has {', '.join(types)})")
+    spec = out.filters.setdefault(name, FilterSpec())
+    setattr(spec, key, _coerce(dotted, value, types[key]))
 
 
 def _deepcopy(scenario: Scenario) -> Scenario:
@@ -289,6 +325,8 @@ def validate(s: Scenario) -> None:
     """Raise :class:`ConfigError` for the first value that makes no physical sense."""
     for section_field in dataclasses.fields(s):
         section = getattr(s, section_field.name)
+        if section_field.name == "filters":
+            continue
         for f in dataclasses.fields(section):
             key = f"{section_field.name}.{f.name}"
             value = getattr(section, f.name)
@@ -318,6 +356,12 @@ def validate(s: Scenario) -> None:
         raise ConfigError(f"orbit.altitude_m: must not be negative, got {s.orbit.altitude_m}")
     if len(s.station.harmonics_deg) != len(s.station.harmonic_phases_deg):
         raise ConfigError("station.harmonic_phases_deg: needs one phase per harmonic")
+    for name, spec in s.filters.items():
+        if spec.treatment not in ("",) + CHOICES["filter.reduced_treatment"]:
+            raise ConfigError(f"filters.{name}.treatment: must be one of "
+                              f"{', '.join(CHOICES['filter.reduced_treatment'])}, got {spec.treatment!r}")
+        if not spec.noise_scale > 0:
+            raise ConfigError(f"filters.{name}.noise_scale: must be positive, got {spec.noise_scale}")
 
 
 def from_dict(data: dict[str, Any], base: Scenario | None = None) -> Scenario:
@@ -327,6 +371,13 @@ def from_dict(data: dict[str, Any], base: Scenario | None = None) -> Scenario:
         if not isinstance(body, dict):
             raise ConfigError(f"unknown scenario key '{section}' (expected a [section])")
         for key, value in body.items():
+            if section == "filters":  # [filters.NAME] tables
+                if not isinstance(value, dict):
+                    raise ConfigError(f"filters.{key}: expected a table [filters.{key}]")
+                flat.update({f"filters.{key}.{k}": v for k, v in value.items()})
+                if not value:
+                    flat[f"filters.{key}.keep"] = []
+                continue
             flat[f"{section}.{key}"] = value
     return apply_overrides(base or Scenario(), flat)
 

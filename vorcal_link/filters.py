@@ -10,6 +10,10 @@ matrices from the same A, Q, D, R. What it does with the states it drops is sele
   errors act through D, so they add D_d diag(sigma^2) D_d^T to R.
 * ``consider`` (Schmidt-Kalman): the filter carries all 20 states in its covariance but never
   updates the dropped ones (their gain rows are zero), so its claimed sigma stays honest.
+* ``drop``: the dropped states are ignored (no added noise); the plain reduced-order filter.
+
+Each design may choose its treatment; without one it takes the scenario's
+``filter.reduced_treatment``. A scenario may define more designs by name (``[filters.NAME]``).
 """
 
 from __future__ import annotations
@@ -23,14 +27,23 @@ from .config import ConfigError, Scenario
 from .trajectory import Trajectory
 
 INS = model.STATES[:7]
+TREATMENTS = ("noise", "consider", "drop")
+MAX_SIDE_BY_SIDE = 6
+"""Filters one gateway runs at once (the dashboard has a key for each, 1 to 6)."""
 
 
 @dataclass(frozen=True)
 class FilterDesign:
-    """A filter: which of the model's states it estimates, and how it treats the rest."""
+    """A filter: which of the model's states it estimates, and how it treats the rest.
+
+    ``treatment`` None means the scenario's ``filter.reduced_treatment``; ``noise_scale``
+    multiplies the noise that dropped states add under the ``noise`` treatment.
+    """
 
     name: str
     keep: tuple[str, ...]
+    treatment: str | None = None
+    noise_scale: float = 1.0
 
     @property
     def n(self) -> int:
@@ -60,16 +73,52 @@ DESIGNS: dict[str, FilterDesign] = {
 }
 
 
-def parse_filters(text: str) -> list[FilterDesign]:
-    """'20,12,10' -> designs; raises ConfigError naming an unknown filter."""
-    out = []
-    for name in (p.strip() for p in text.split(",") if p.strip()):
-        if name not in DESIGNS:
-            raise ConfigError(f"unknown filter '{name}' (choose from {', '.join(DESIGNS)})")
-        out.append(DESIGNS[name])
-    if not out:
-        raise ConfigError("no filter given")
+def label(name: str) -> str:
+    """How a filter is named in tables: '12' -> '12-state'; a user's name stays as it is."""
+    return f"{name}-state" if name.isdigit() else name
+
+
+def treatment(s: Scenario, design: FilterDesign) -> str:
+    """What ``design`` does with the states it drops: its own choice or the scenario's."""
+    return design.treatment or s.filter.reduced_treatment
+
+
+def design_from_spec(name: str, spec) -> FilterDesign:
+    """A :class:`FilterDesign` from a scenario's ``[filters.NAME]`` (a config.FilterSpec)."""
+    unknown = [k for k in spec.keep if k not in model.IDX]
+    if unknown:
+        markov = ", ".join(k for k in model.STATES if k not in INS)
+        raise ConfigError(f"filters.{name}.keep: unknown state '{unknown[0]}' (choose from {markov})")
+    keep = tuple(k for k in model.STATES if k in INS or k in spec.keep)  # the model's order
+    return FilterDesign(name, keep, spec.treatment or None, float(spec.noise_scale))
+
+
+def available(s: Scenario | None = None) -> dict[str, FilterDesign]:
+    """The built-in designs and the scenario's own ``[filters.NAME]``, by name."""
+    out = dict(DESIGNS)
+    for name, spec in (s.filters if s is not None else {}).items():
+        if name in DESIGNS:
+            raise ConfigError(f"filters.{name}: '{name}' is a built-in filter; give yours another name")
+        out[name] = design_from_spec(name, spec)
     return out
+
+
+def parse_filters(text: str, s: Scenario | None = None) -> list[FilterDesign]:
+    """'20,12,mine' -> designs, built-in or the scenario's; raises ConfigError naming an unknown
+    or repeated filter, or more than :data:`MAX_SIDE_BY_SIDE`."""
+    known = available(s)
+    names = [p.strip() for p in text.split(",") if p.strip()]
+    if not names:
+        raise ConfigError("no filter given")
+    for name in names:
+        if name not in known:
+            raise ConfigError(f"unknown filter '{name}' (choose from {', '.join(known)}; define more in the "
+                              "scenario as [filters.NAME])")
+        if names.count(name) > 1:
+            raise ConfigError(f"filter '{name}' given twice")
+    if len(names) > MAX_SIDE_BY_SIDE:
+        raise ConfigError(f"{len(names)} filters given; at most {MAX_SIDE_BY_SIDE} run side by side")
+    return [known[n] for n in names]
 
 
 @dataclass
@@ -135,18 +184,21 @@ def filter_series(s: Scenario, traj: Trajectory, design: FilterDesign) -> ModelS
 
 def filter_indices(s: Scenario, design: FilterDesign) -> np.ndarray:
     """Model states the filter carries: its kept states, or all 20 for a consider filter."""
-    if design.n == model.N or s.filter.reduced_treatment == "consider":
+    if design.n == model.N or treatment(s, design) == "consider":
         return np.arange(model.N)
     return design.indices
 
 
-def _added_noise(s: Scenario, dropped: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Equivalent white-noise intensity q_eq and variance sigma^2 of the dropped states."""
+def added_noise(s: Scenario, design: FilterDesign) -> tuple[np.ndarray, np.ndarray]:
+    """Equivalent white-noise intensity q_eq and variance sigma^2 of the dropped states, times
+    the design's ``noise_scale`` (both zero for the ``drop`` treatment)."""
+    dropped = design.dropped
     tau, sig = model.markov_parameters(s)
     tau_all, sig_all = np.ones(model.N), np.zeros(model.N)
     tau_all[model.MARKOV], sig_all[model.MARKOV] = tau, sig
+    scale = 0.0 if treatment(s, design) == "drop" else design.noise_scale
     q_eq = 2 * sig_all[dropped] ** 2 * np.minimum(tau_all[dropped], s.filter.added_noise_horizon_s)
-    return q_eq, sig_all[dropped] ** 2
+    return scale * q_eq, scale * sig_all[dropped] ** 2
 
 
 def process_model(s: Scenario, design: FilterDesign, A: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -160,7 +212,7 @@ def process_model(s: Scenario, design: FilterDesign, A: np.ndarray, dt: float) -
     if len(k) == model.N:
         return model.discretize(A, Qc, dt)
     d = design.dropped
-    q_eq, _ = _added_noise(s, d)
+    q_eq, _ = added_noise(s, design)
     A_kd = A[..., k, :][..., :, d]
     Qc_f = Qc[np.ix_(k, k)] + A_kd @ (q_eq[:, None] * np.swapaxes(A_kd, -1, -2))
     return model.discretize(A[..., k, :][..., :, k], Qc_f, dt)
@@ -174,14 +226,14 @@ def measurement_model(s: Scenario, design: FilterDesign, D_full: np.ndarray) -> 
     if len(k) == model.N:
         return D_full, R
     d = design.dropped
-    _, var = _added_noise(s, d)
+    _, var = added_noise(s, design)
     D_d = D_full[..., :, d]
     return D_full[..., :, k], R + D_d @ (var[:, None] * np.swapaxes(D_d, -1, -2))
 
 
 def gain_mask(s: Scenario, design: FilterDesign) -> np.ndarray | None:
     """Schmidt-Kalman: zero gain on the dropped states of a consider filter."""
-    if design.n == model.N or s.filter.reduced_treatment != "consider":
+    if design.n == model.N or treatment(s, design) != "consider":
         return None
     return np.isin(np.arange(model.N), design.indices).astype(float)
 

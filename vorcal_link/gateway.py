@@ -287,17 +287,21 @@ class Gateway:
     def _first(self) -> str:
         return next(iter(self.pipeline.tracks))
 
+    def _states_of(self, name: str) -> int:
+        """The dialect names a filter by its number of states (a user's filter too)."""
+        return self.pipeline.tracks[name].filt.design.n
+
     def _forward_event(self, ev: dict) -> None:
         mav = self._forward.mav
         t_us = int(ev["t"] * 1e6)
         if ev["type"] == "filter_status":
             flags = 1 if ev["diverged"] else 0
             link.send(self._forward, mav.vorcal_filter_status_encode(
-                t_us, int(ev["filter"]), ev["sigma_cal_deg"], ev["sigma_north_m"], ev["sigma_east_m"],
+                t_us, self._states_of(ev["filter"]), ev["sigma_cal_deg"], ev["sigma_north_m"], ev["sigma_east_m"],
                 ev["nis"] if np.isfinite(ev["nis"]) else 0.0, ev["gated"], ev["updates"], flags))
         elif ev["type"] == "profile_point":
             link.send(self._forward, mav.vorcal_profile_point_encode(
-                t_us, int(ev["filter"]), ev["bearing_deg"], ev["error_deg"], ev["sigma_deg"], ev["bin"],
+                t_us, self._states_of(ev["filter"]), ev["bearing_deg"], ev["error_deg"], ev["sigma_deg"], ev["bin"],
                 min(ev["count"], 65535)))
 
     def _notice(self, level: str, text: str) -> None:

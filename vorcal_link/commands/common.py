@@ -20,6 +20,19 @@ def scenario_from(args: argparse.Namespace) -> Scenario:
     return config.load(args.scenario, config.parse_set_options(args.overrides))
 
 
+def add_filter_option(p: argparse.ArgumentParser, what: str = "filters to run side by side") -> None:
+    """--filters a,b,...: built-in filters (20, 12, 10) or the scenario's [filters.NAME]."""
+    p.add_argument("--filters", "--filter", dest="filters", default="20,12,10", metavar="A,B,...",
+                   help=f"{what}, at most 6: 20, 12, 10 or a [filters.NAME] of the scenario (default 20,12,10)")
+
+
+def designs_from(args: argparse.Namespace, s: Scenario) -> list:
+    """The FilterDesigns that --filters names, resolved against the scenario's own filters."""
+    from ..filters import parse_filters
+
+    return parse_filters(args.filters, s)
+
+
 def out_dir(path: str | None, default: str) -> Path:
     p = Path(path or default)
     p.mkdir(parents=True, exist_ok=True)
@@ -48,12 +61,12 @@ def signing_from(args: argparse.Namespace):
 
 
 def add_source_options(p: argparse.ArgumentParser, what: str = "") -> None:
-    """--connect, the scenario, --filter and --record: what live, tui and demo share."""
+    """--connect, the scenario, --filters and --record: what live, tui and demo share."""
     p.add_argument("--connect", required=True, metavar="URL",
                    help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, DEVICE,BAUD, "
                         f"or a .tlog/.mcap file{what}")
     add_scenario_options(p)
-    p.add_argument("--filter", default="20,12,10", help="filters to run side by side (default 20,12,10)")
+    add_filter_option(p)
     p.add_argument("--record", metavar="FILE.mcap", help="record everything to MCAP (flushed twice a second)")
 
 

@@ -8,7 +8,6 @@ import sys
 import numpy as np
 
 from .. import analysis, report
-from ..filters import parse_filters
 from . import common
 
 HELP = "covariance analysis of the 20-, 12- and 10-state filters over a sortie"
@@ -17,7 +16,7 @@ CIRCUITS = (1.0, 1.5, 2.0)
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     common.add_scenario_options(p)
-    p.add_argument("--filter", default="20,12,10", help="filters to analyse (default 20,12,10)")
+    common.add_filter_option(p, "filters to analyse")
     p.add_argument("--out", metavar="DIR", help="output directory (default: covariance-out)")
     p.add_argument("--json", action="store_true", help="print one JSON document on stdout")
 
@@ -26,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
     from sim import trajectory  # the nominal orbit; the core takes any trajectory
 
     s = common.scenario_from(args)
-    designs = parse_filters(args.filter)
+    designs = common.designs_from(args, s)
     traj = trajectory.generate(s, dt=s.filter.step_s)
     results = analysis.analyse(s, traj, designs)
     out = common.out_dir(args.out, "covariance-out")

@@ -21,7 +21,6 @@ import threading
 from pathlib import Path
 
 from .. import report
-from ..filters import parse_filters
 from ..gateway import Gateway, Snapshot
 from . import common
 from .tui import add_dashboard_options, station_truth, wait_bound
@@ -34,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     common.add_scenario_options(p)
     p.add_argument("--rate", default="10", help="simulator speed against real time: 1, 10, any number, or max "
                                                 "(default 10)")
-    p.add_argument("--filter", default="20,12,10", help="filters to run side by side (default 20,12,10)")
+    common.add_filter_option(p)
     p.add_argument("--record", metavar="FILE.mcap", help="record everything to MCAP from the start")
     p.add_argument("--seed", type=int, help="simulator random seed (default: sim.seed of the scenario)")
     p.add_argument("--signing-key", metavar="FILE", help="sign the simulated link with this key (and require it)")
@@ -154,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
     # TCP on loopback: its flow control holds the simulator back if the dashboard falls behind
     # (at --rate max the simulator outruns any UDP receiver in Python, and UDP would drop)
     port = free_tcp_port()
-    gw = Gateway(s, f"tcpin:127.0.0.1:{port}", designs=parse_filters(args.filter), signing=signing,
+    gw = Gateway(s, f"tcpin:127.0.0.1:{port}", designs=common.designs_from(args, s), signing=signing,
                  record=args.record, truth_profile=station_truth(s))
     sim = SimProcess(sim_argv(args, port))
     app = VorcalApp(gw, out_dir=args.out, source_label=f"simulator on tcp 127.0.0.1:{port}",

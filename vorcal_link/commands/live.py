@@ -9,7 +9,6 @@ import threading
 import time
 
 from .. import report
-from ..filters import parse_filters
 from ..gateway import Gateway
 from . import common
 
@@ -37,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
             out.write(report.dumps(ev) + "\n")
             out.flush()
 
-    gw = Gateway(s, args.connect, designs=parse_filters(args.filter), signing=common.signing_from(args),
+    gw = Gateway(s, args.connect, designs=common.designs_from(args, s), signing=common.signing_from(args),
                  record=args.record, tlog=args.tlog, forward=args.forward, on_event=emit if args.json else None)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -10,7 +10,6 @@ import numpy as np
 
 from .. import analysis, report
 from ..errors import UsageError
-from ..filters import parse_filters
 from . import common
 
 HELP = "Monte Carlo of the calibration error (linear or nonlinear truth) against the covariance analysis"
@@ -23,7 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--truth", choices=("linear", "nonlinear"),
                    help="linear error model with stored gains (the paper's DARE), or a nonlinear INS and "
                         "the live EKF (default: truth.ins of the scenario)")
-    p.add_argument("--filter", default="20,12,10", help="filters to run (default 20,12,10)")
+    common.add_filter_option(p, "filters to run")
     p.add_argument("--out", metavar="DIR", help="output directory (default: montecarlo-out)")
     p.add_argument("--json", action="store_true", help="print one JSON document on stdout")
 
@@ -66,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     if runs < 2:
         raise UsageError(f"--runs: a Monte Carlo needs at least 2 runs, got {runs}")
     truth = args.truth or s.truth.ins
-    designs = parse_filters(args.filter)
+    designs = common.designs_from(args, s)
     out = common.out_dir(args.out, "montecarlo-out")
     bar = ProgressBar()
     try:

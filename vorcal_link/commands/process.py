@@ -6,7 +6,6 @@ import argparse
 import sys
 
 from .. import report
-from ..filters import parse_filters
 from ..gateway import Gateway
 from ..process import summarise, write_report
 from . import common
@@ -17,7 +16,7 @@ HELP = "post-process a .tlog or .mcap sortie into a calibration report"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("log", metavar="FILE", help="a .tlog or .mcap recording")
     common.add_scenario_options(p)
-    p.add_argument("--filter", default="20,12,10", help="filters to run side by side (default 20,12,10)")
+    common.add_filter_option(p)
     p.add_argument("--out", metavar="DIR", help="report directory (default: <log name>-report)")
     p.add_argument("--salvage", action="store_true", help="recover every complete record of a damaged log")
     p.add_argument("--truth", action="store_true",
@@ -34,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
         def truth(bearing):
             return station_error_deg(bearing, s)
 
-    gw = Gateway(s, args.log, designs=parse_filters(args.filter), keep_history=True, salvage=args.salvage,
+    gw = Gateway(s, args.log, designs=common.designs_from(args, s), keep_history=True, salvage=args.salvage,
                  truth_profile=truth)
     common.status(f"processing {args.log} ...")
     gw.run()

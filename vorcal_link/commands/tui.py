@@ -11,7 +11,6 @@ from typing import Any
 from .. import link
 from ..config import Scenario
 from ..errors import UsageError
-from ..filters import parse_filters
 from ..gateway import Gateway
 from . import common
 
@@ -78,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     s = common.scenario_from(args)
     spec = link.parse_connection(args.connect)
     truth = station_truth(s) if args.sim_truth else None
-    gw = Gateway(s, args.connect, designs=parse_filters(args.filter), signing=common.signing_from(args),
+    gw = Gateway(s, args.connect, designs=common.designs_from(args, s), signing=common.signing_from(args),
                  record=args.record, truth_profile=truth, salvage=args.salvage,
                  replay_rate=replay_rate(args.replay_rate, spec.is_file))
     if spec.is_file:
