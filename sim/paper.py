@@ -136,10 +136,11 @@ Result = tuple[dict[str, Any], dict[str, Any]]
 
 
 def nominal_scenario() -> Scenario:
-    """The paper's Tables 1-4, as the shipped nominal scenario."""
+    """The paper's Tables 1-4, as the shipped nominal scenario, with the paper's own filter
+    model (A11 as published, no Coriolis terms): the operational default is ``full``."""
     from vorcal_link import config
 
-    return config.load()
+    return config.load(overrides={"filter.model": "paper"})
 
 
 def sortie(s: Scenario) -> Trajectory:

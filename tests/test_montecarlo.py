@@ -152,9 +152,11 @@ CIRCUIT_EPOCHS = (5, 9, 14, 18)  # about 1/4, 1/2, 3/4 and 1 circuit
 
 @pytest.fixture(scope="module")
 def linear_mc():
-    """400 runs, one circuit, truth model = filter model (paper), so the 20-state filter is the
-    optimal filter and its claimed covariance is the truth; the 10-state filter is not."""
-    s = S.replace(**{"orbit.circuits": 1.0, "truth.model": "paper", "sim.seed": 7})
+    """400 runs, one circuit, the shipped defaults: truth model = filter model (full), so the
+    20-state filter is the optimal filter and its claimed covariance is the truth; the 10-state
+    filter is not."""
+    assert S.filter.model == S.truth.model == "full"
+    s = S.replace(**{"orbit.circuits": 1.0, "sim.seed": 7})
     return mc.run_montecarlo(s, RUNS, "linear", [DESIGNS["20"], DESIGNS["10"]])
 
 
@@ -181,7 +183,7 @@ def sigma_checks(r, reference: str):
 
 def test_mc_sigma_within_chi2_bounds_of_covariance(linear_mc):
     r20, r10 = linear_mc["20"], linear_mc["10"]
-    # with truth model = filter model, the 20-state filter's own covariance is the true one
+    # with the defaults (truth model = filter model), the 20-state filter's own covariance is the true one
     np.testing.assert_allclose(r20.cov_claimed_post_deg, r20.cov_true_post_deg, rtol=1e-6)
     assert np.abs(r10.cov_claimed_post_deg / r10.cov_true_post_deg - 1).max() > 0.02  # 10-state: not
     checks = sigma_checks(r20, "claimed") + sigma_checks(r10, "true")
@@ -195,7 +197,7 @@ def test_mc_sigma_within_chi2_bounds_of_covariance(linear_mc):
 
 def test_stepped_truth_gives_the_same_sigma():
     """The simulator's step-by-step linear truth (sampling="steps") passes the same check."""
-    s = S.replace(**{"orbit.circuits": 1.0, "truth.model": "paper", "sim.seed": 8})
+    s = S.replace(**{"orbit.circuits": 1.0, "sim.seed": 8})
     r = mc.run_montecarlo(s, RUNS, "linear", [DESIGNS["20"]], sampling="steps")["20"]
     m = list(CIRCUIT_EPOCHS)
     assert variance_inside(r.err_post_deg[:, m], r.cov_claimed_post_deg[m], 1 - 0.01 / len(m)).all()

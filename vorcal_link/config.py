@@ -130,8 +130,10 @@ class StationConfig:
 class FilterConfig:
     step_s: float = 1.0
     """Propagation sub-step."""
-    model: str = "paper"
-    """Filter ('computer') model: paper = A11 as published; full = with Coriolis terms."""
+    model: str = "full"
+    """Filter ('computer') model: full = with Coriolis and transport terms, as the INS flies
+    (the default: the paper's A11 without them is overconfident against that truth); paper =
+    A11 as published (``vorcal paper`` uses it to reproduce the paper)."""
     constant_transition: bool = False
     """Use one transition matrix for the whole sortie, built with zero velocity (§6 f)."""
     reduced_treatment: str = "noise"

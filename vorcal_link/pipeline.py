@@ -142,6 +142,7 @@ class FilterStatus:
     diverged: bool
     innovation: list[float]
     true_error_m: float | None = None
+    model: str = "full"  # the filter's A: full (Coriolis and transport terms) or paper
 
     def event(self) -> dict:
         return {"type": "filter_status", **self.__dict__}
@@ -412,6 +413,7 @@ class Pipeline:
             nis=float(nis_sum / dof) if dof else float("nan"), nees=nees, gated=int(f.stats.gated.sum()),
             updates=f.stats.updates, diverged=diverged,
             innovation=[float(v) for v in f.stats.last_innovation[0]], true_error_m=true_err,
+            model=self.s.filter.model,
         )
         self.events.append(tr.status.event())
         if diverged and not tr.diverged_noted:

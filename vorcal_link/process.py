@@ -20,7 +20,8 @@ def summarise(pipeline: Pipeline, smoothed: bool) -> dict:
     smooth = pipeline.smoothed_profiles() if smoothed else {}
     out: dict = {"station": s.station.ident, "declination_deg": s.station.declination_deg,
                  "messages": pipeline.message_count, "circuits": pipeline.circuits,
-                 "elapsed_s": pipeline.elapsed_s, "bin_deg": s.calibration.bin_deg, "filters": {},
+                 "elapsed_s": pipeline.elapsed_s, "bin_deg": s.calibration.bin_deg,
+                 "filter_model": s.filter.model, "reduced_treatment": s.filter.reduced_treatment, "filters": {},
                  "notices": [{"level": lv, "text": tx, "count": n} for (lv, tx), n in pipeline.notice_counts.items()]}
     for name, table in filtered.items():
         tr = pipeline.tracks[name]
@@ -70,6 +71,7 @@ def markdown(doc: dict) -> str:
     lines = [f"# VOR calibration: {doc['station']}", "",
              f"{doc['messages']} messages, {doc['elapsed_s']:.0f} s, {doc['circuits']:.2f} circuits, "
              f"declination {doc['declination_deg']:+.1f} deg, bins of {doc['bin_deg']:g} deg.", "",
+             model_sentence(doc.get("filter_model", "full"), doc.get("reduced_treatment", "noise")), "",
              "## Filter comparison", ""]
     rows = []
     for name, f in doc["filters"].items():
@@ -105,6 +107,16 @@ def markdown(doc: dict) -> str:
                 [[k, v["value_deg"], v["limit_deg"], "pass" if v["pass"] else "FAIL"] for k, v in tol.items()]))
             break
     return "\n".join(lines) + "\n"
+
+
+MODEL_WORDS = {"full": "the full error model (with Coriolis and transport terms)",
+               "paper": "the paper's error model (A11 as published, without Coriolis terms)"}
+
+
+def model_sentence(model: str, treatment: str) -> str:
+    """The model the filters ran, as the report states it."""
+    return (f"Filter model: `{model}`, {MODEL_WORDS.get(model, model)}; reduced filters treat the states they "
+            f"drop as `{treatment}`.")
 
 
 def plot_profile(name: str, f: dict, s, path: Path) -> None:

@@ -31,11 +31,14 @@ def run(args: argparse.Namespace) -> int:
     out = common.out_dir(args.out, "covariance-out")
     write_outputs(results, out)
     rows = summary_rows(s, traj, results)
-    doc = {"scenario": s.to_dict(), "circuits": list(CIRCUITS), "summary": rows,
+    doc = {"scenario": s.to_dict(), "filter_model": s.filter.model, "truth_model": s.truth.model,
+           "circuits": list(CIRCUITS), "summary": rows,
            "filters": {name: result_arrays(r) for name, r in results.items()}}
     if args.json:
         print(report.dumps(doc))
     else:
+        print(f"filter model: {s.filter.model}; truth model: {s.truth.model}; "
+              f"reduced filters: {s.filter.reduced_treatment}")
         print(format_summary(rows))
         print(f"\nwrote CSV and PNG files to {out}/", file=sys.stderr)
     return 0

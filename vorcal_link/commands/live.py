@@ -65,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
 def status_line(gw: Gateway) -> str:
     """One line for a log file: time, circuits, bins filled, sigma per filter, link health."""
     snap = gw.snapshot()
-    parts = [f"t={snap.elapsed_s:7.1f}s", f"circ={snap.circuits:4.2f}", f"msgs={snap.messages}"]
+    parts = [f"t={snap.elapsed_s:7.1f}s", f"circ={snap.circuits:4.2f}", f"msgs={snap.messages}",
+             f"model={gw.pipeline.s.filter.model}"]
     for name, st in snap.filters.items():
         filled = int((snap.profiles[name]["count"] > 0).sum())
         sig = "  -  " if st is None else f"{st.sigma_cal_deg:.3f}"

@@ -75,12 +75,15 @@ def run(args: argparse.Namespace) -> int:
     traj = generate(s, s.filter.step_s)
     rows = summary_rows(s, traj, results)
     write_outputs(results, out)
-    doc = {"scenario": s.to_dict(), "runs": runs, "truth": truth, "seed": s.sim.seed,
+    doc = {"scenario": s.to_dict(), "filter_model": s.filter.model, "truth_model": s.truth.model,
+           "runs": runs, "truth": truth, "seed": s.sim.seed,
            "circuits": list(CIRCUITS), "summary": rows,
            "filters": {name: result_arrays(r) for name, r in results.items()}}
     if args.json:
         print(report.dumps(doc))
     else:
+        print(f"filter model: {s.filter.model}; truth model: {s.truth.model}; "
+              f"reduced filters: {s.filter.reduced_treatment}")
         print(format_summary(rows, runs, truth))
         print(f"\nwrote CSV and PNG files to {out}/", file=sys.stderr)
     return 0
