@@ -204,18 +204,58 @@ def test_filter_covariance_agrees_with_filterpy_step_for_step():
     assert measured.sum() >= 9
 
 
-def test_taylor_discretisation_equals_scipy_expm():
-    """The cheap series path of discretize against scipy's general matrix exponential."""
-    A = model.system_matrix(np.radians(60), 80.0, 60.0, 1.0, -0.8, S, "full")
+def _expm_power_series(M: np.ndarray, max_terms: int = 40) -> np.ndarray:
+    """exp(M) = sum_k M^k / k!, summed until a term is below rounding: an independent check of
+    scipy's scaling and squaring on these nearly nilpotent matrices."""
+    E, term = np.eye(M.shape[-1]) + M, M
+    for k in range(2, max_terms):
+        term = (term @ M) / k
+        E = E + term
+        if np.all(np.abs(term) <= 1e-17 * np.maximum(np.abs(E), 1e-300)):
+            return E
+    raise AssertionError("power series did not converge")
+
+
+def test_van_loan_expm_equals_the_power_series():
+    """discretize (scipy's expm, one matrix and a stack) against the summed power series."""
+    A = model.system_matrix(np.radians([60, 45]), [80.0, -120.0], [60.0, 30.0], [1.0, -0.3], [-0.8, 1.2], S, "full")
     Qc = model.process_noise_intensity(S)
-    for dt in (0.2, 1.0, 2.0):
+    n = model.N
+    for dt in (0.2, 1.0, 2.0):  # 30 s steps: test_van_loan_matches_fine_step_integration
         Phi, Qd = model.discretize(A, Qc, dt)
-        n = model.N
-        M = np.zeros((2 * n, 2 * n))
-        M[:n, :n], M[:n, n:], M[n:, n:] = -A, Qc, A.T
-        E = scipy.linalg.expm(M * dt)
-        np.testing.assert_allclose(Phi, E[n:, n:].T, rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(Qd, Phi @ E[:n, n:], rtol=1e-10, atol=1e-22)
+        for b in range(2):
+            M = np.zeros((2 * n, 2 * n))
+            M[:n, :n], M[:n, n:], M[n:, n:] = -A[b], Qc, A[b].T
+            E = _expm_power_series(M * dt)
+            np.testing.assert_allclose(Phi[b], E[n:, n:].T, rtol=1e-12, atol=1e-15)
+            np.testing.assert_allclose(Qd[b], E[n:, n:].T @ E[:n, n:], rtol=1e-10, atol=1e-22)
+            Phi1, Qd1 = model.discretize(A[b], Qc, dt)  # unbatched gives the same
+            np.testing.assert_allclose(Phi1, Phi[b], rtol=1e-14, atol=1e-17)
+            np.testing.assert_allclose(Qd1, Qd[b], rtol=1e-12, atol=1e-24)
+
+
+def test_reduced_phi_is_the_kept_block_of_the_full_phi():
+    """The dropped Markov states are driven by noise alone (their rows of A are zero outside
+    the diagonal), so A is block triangular and exp(A dt) restricted to the kept states is
+    exp(A_kk dt): a reduced filter's Phi is a sub-block of the full one."""
+    from vorcal_link.filters import DESIGNS, process_constants, process_model
+
+    A = model.system_matrix(np.radians(60), 80.0, 60.0, 1.0, -0.8, S, "full")
+    Phi_full, _ = model.discretize(A, model.process_noise_intensity(S), 1.0)
+    for name in ("12", "10"):
+        d = DESIGNS[name]
+        k, dropped = d.indices, d.dropped
+        assert not A[np.ix_(dropped, k)].any()
+        np.testing.assert_array_equal(A[np.ix_(dropped, dropped)], np.diag(np.diag(A[np.ix_(dropped, dropped)])))
+        Phi, Qd = process_model(S, d, A, 1.0)
+        np.testing.assert_allclose(Phi, Phi_full[np.ix_(k, k)], rtol=1e-13, atol=1e-16)
+        # cached constants give the same step as computing them afresh
+        Phi_c, Qd_c = process_model(S, d, A, 1.0, process_constants(S, d))
+        np.testing.assert_array_equal(Phi_c, Phi)
+        np.testing.assert_array_equal(Qd_c, Qd)
+        # and the reduced Qd is its own: more noise than the kept block of the full Qd
+        _, Qd_full = model.discretize(A, model.process_noise_intensity(S), 1.0)
+        assert np.trace(Qd) > np.trace(Qd_full[np.ix_(k, k)])
 
 
 def test_gate_threshold_is_the_chi_square_quantile():

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import kalman, model
 from .config import Scenario
-from .filters import FilterDesign, filter_indices, gain_mask, measurement_model, process_model
+from .filters import FilterDesign, filter_indices, gain_mask, measurement_model, process_constants, process_model
 
 REACQUIRE_AFTER = 3
 """A component gated this many times in a row means the filter is wrong, not the sensor (the
@@ -29,6 +29,14 @@ RELINEARISE_M = 10.0
 """Iterate the update only while it moves the position by more than this: the range bends by
 d^2 / 2R over a correction d, which is 5 mm for 10 m at 10 km, far inside the 5 m range noise.
 After the first update or two a single pass is enough."""
+
+
+def system_matrix_for(s: Scenario, lat: float, v_n: float, v_e: float, f_n: float, f_e: float) -> np.ndarray:
+    """The A the filters of scenario ``s`` assume at these INS kinematics (zero velocity and
+    acceleration with ``filter.constant_transition``, the paper's §6 f)."""
+    if s.filter.constant_transition:
+        v_n, v_e, f_n, f_e = 0.0, 0.0, 0.0, 0.0
+    return model.system_matrix(lat, v_n, v_e, f_n, f_e, s, s.filter.model)
 
 
 @dataclass
@@ -50,6 +58,7 @@ class ErrorStateFilter:
         self.x = np.zeros((runs, self.n))
         self.P = np.broadcast_to(P0, (runs, self.n, self.n)).copy()
         self.mask = gain_mask(s, design)
+        self.process = process_constants(s, design)
         self.threshold = kalman.gate_threshold(s.filter.gate_probability)
         self.iterations = iterations
         self.station = model.Station.from_scenario(s)
@@ -73,10 +82,13 @@ class ErrorStateFilter:
         """Advance by ``dt`` with A built from the INS-indicated kinematics (shared by all runs)."""
         if dt <= 0:
             return
-        if self.s.filter.constant_transition:
-            lat, v_n, v_e, f_n, f_e = lat, 0.0, 0.0, 0.0, 0.0
-        A = model.system_matrix(lat, v_n, v_e, f_n, f_e, self.s, self.s.filter.model)
-        Phi, Qd = process_model(self.s, self.design, A, dt)
+        self.propagate_A(system_matrix_for(self.s, lat, v_n, v_e, f_n, f_e), dt)
+
+    def propagate_A(self, A: np.ndarray, dt: float) -> None:
+        """Advance by ``dt`` with a full-model A (20, 20) that several filters can share."""
+        if dt <= 0:
+            return
+        Phi, Qd = process_model(self.s, self.design, A, dt, self.process)
         self.propagate_with(Phi, Qd)
 
     def propagate_with(self, Phi: np.ndarray, Qd: np.ndarray) -> None:

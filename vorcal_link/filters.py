@@ -201,21 +201,44 @@ def added_noise(s: Scenario, design: FilterDesign) -> tuple[np.ndarray, np.ndarr
     return scale * q_eq, scale * sig_all[dropped] ** 2
 
 
-def process_model(s: Scenario, design: FilterDesign, A: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+@dataclass(frozen=True)
+class ProcessConstants:
+    """What :func:`process_model` needs from a design besides A: computed once per filter, not
+    once per step."""
+
+    keep: np.ndarray  # model indices the filter carries
+    dropped: np.ndarray  # model indices turned into white noise (empty for full and consider)
+    Qc: np.ndarray  # Qc[keep, keep]
+    q_eq: np.ndarray  # equivalent white-noise intensity of each dropped state
+
+
+def process_constants(s: Scenario, design: FilterDesign) -> ProcessConstants:
+    Qc = model.process_noise_intensity(s)
+    k = filter_indices(s, design)
+    if len(k) == model.N:
+        return ProcessConstants(k, np.zeros(0, int), Qc, np.zeros(0))
+    q_eq, _ = added_noise(s, design)
+    return ProcessConstants(k, design.dropped, Qc[np.ix_(k, k)], q_eq)
+
+
+def process_model(s: Scenario, design: FilterDesign, A: np.ndarray, dt: float,
+                  const: ProcessConstants | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Phi and Qd (..., n, n) of ``design`` over ``dt`` from the full A (..., 20, 20).
 
     A full or consider filter discretises the whole model. A reduced filter keeps the rows and
     columns of its states and adds A_kd diag(q_eq) A_kd^T for the dropped instrument errors.
+    Its Phi is the kept block of the full model's Phi (the dropped Markov states are driven by
+    noise only, so A is block triangular); its Qd is its own. ``const`` is
+    :func:`process_constants`, for callers that step many times.
     """
-    Qc = model.process_noise_intensity(s)
-    k = filter_indices(s, design)
-    if len(k) == model.N:
-        return model.discretize(A, Qc, dt)
-    d = design.dropped
-    q_eq, _ = added_noise(s, design)
-    A_kd = A[..., k, :][..., :, d]
-    Qc_f = Qc[np.ix_(k, k)] + A_kd @ (q_eq[:, None] * np.swapaxes(A_kd, -1, -2))
-    return model.discretize(A[..., k, :][..., :, k], Qc_f, dt)
+    c = process_constants(s, design) if const is None else const
+    if not len(c.dropped):
+        return model.discretize(A, c.Qc, dt)
+    k, d = c.keep, c.dropped
+    A_kk = A[..., k[:, None], k]
+    A_kd = A[..., k[:, None], d]
+    Qc_f = c.Qc + A_kd @ (c.q_eq[:, None] * np.swapaxes(A_kd, -1, -2))
+    return model.discretize(A_kk, Qc_f, dt)
 
 
 def measurement_model(s: Scenario, design: FilterDesign, D_full: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -173,8 +173,9 @@ def discretize(A: np.ndarray, Q: np.ndarray, dt: float) -> tuple[np.ndarray, np.
     """Transition matrix Phi and discrete process noise Qd over ``dt`` by Van Loan's method.
 
     expm([[-A, Q], [0, A^T]] dt) = [[., Phi^-1 Qd], [0, Phi^T]], so Phi and Qd come from one
-    matrix exponential, exact for A and Q constant over the step. Over a filter step the power
-    series converges in about a dozen terms and is several times cheaper than a general expm.
+    matrix exponential, exact for A and Q constant over the step. scipy's scaling and squaring
+    (Pade 13) is used: on these 40x40 matrices it is several times cheaper than summing the
+    power series (a dozen terms plus a convergence test per term), and it takes a stack.
     """
     if dt > MAX_VAN_LOAN_S:
         # the -A block grows like exp(dt / T) for the 5 s baro state: halve the step until it is
@@ -192,30 +193,10 @@ def discretize(A: np.ndarray, Q: np.ndarray, dt: float) -> tuple[np.ndarray, np.
     M[..., :n, n:] = Q
     M[..., n:, n:] = np.swapaxes(A, -1, -2)
     M *= dt
-    E = _expm_series(M)
-    if E is None:
-        E = scipy.linalg.expm(M)
+    E = scipy.linalg.expm(M)
     Phi = np.swapaxes(E[..., n:, n:], -1, -2)
     Qd = Phi @ E[..., :n, n:]
     return Phi, 0.5 * (Qd + np.swapaxes(Qd, -1, -2))
-
-
-def _expm_series(M: np.ndarray, max_terms: int = 24) -> np.ndarray | None:
-    """exp(M) = sum_k M^k / k!, summed until a term is below rounding in every entry.
-
-    The error model is nearly nilpotent over a second: g couples tilt into velocity, but the
-    loop back to tilt goes through 1/r, so the terms fall off after the second power however
-    large g dt is. None if the series has not converged in ``max_terms`` (the caller then uses
-    scipy's scaling and squaring).
-    """
-    E = np.eye(M.shape[-1]) + M
-    term = M
-    for k in range(2, max_terms):
-        term = (term @ M) / k
-        E = E + term
-        if np.all(np.abs(term) <= 1e-17 * np.maximum(np.abs(E), 1e-300)):
-            return E
-    return None
 
 
 # --------------------------------------------------------------------------- measurements

@@ -33,7 +33,7 @@ import numpy as np
 from . import attitude, calibration, geometry, model
 from .analysis import cal_sigma_deg
 from .config import Scenario
-from .estimator import REACQUIRE_AFTER, ErrorStateFilter
+from .estimator import REACQUIRE_AFTER, ErrorStateFilter, system_matrix_for
 from .filters import DESIGNS, FilterDesign
 
 INS_WINDOW_S = 120.0
@@ -344,8 +344,9 @@ class Pipeline:
         lat, _, _, v_n, v_e = self.ins.position_at(mid)
         a_n, a_e = self.ins.acceleration_at(mid)
         f_n, f_e = model.specific_force(lat, v_n, v_e, a_n, a_e, self.s)
+        A = system_matrix_for(self.s, lat, v_n, v_e, f_n, f_e)  # one A for every filter
         for tr in self.tracks.values():
-            tr.filt.propagate(lat, v_n, v_e, f_n, f_e, dt)
+            tr.filt.propagate_A(A, dt)
         self.t_filter = t
         if self.keep_history and abs(t / self.s.filter.step_s - round(t / self.s.filter.step_s)) < 1e-9:
             self._record()
