@@ -31,6 +31,21 @@ def test_every_command_has_help():
         assert name in out.stdout
 
 
+def test_top_level_help_lists_every_command_without_importing_it():
+    """`vorcal --help` must start instantly: no command module, no numpy, scipy or matplotlib."""
+    from vorcal_link import cli
+
+    for name in cli.COMMANDS:
+        assert cli.SUMMARIES.get(name) == cli._module(name).HELP, name
+    code = ("import sys, contextlib, io; from vorcal_link import cli\n"
+            "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()): cli.main(['--help'])\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numpy', 'scipy', 'matplotlib', 'filterpy',"
+            " 'textual', 'pymavlink', 'sim') or m.startswith('vorcal_link.commands.')))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
+
+
 def test_bad_usage_exits_2():
     r = subprocess.run([sys.executable, "-m", "vorcal_link.cli", "covariance", "--nosuch"], capture_output=True,
                        text=True)

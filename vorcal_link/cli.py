@@ -30,12 +30,29 @@ COMMANDS = {
     "process": "process",
 }
 
+# Each module's HELP, so that `vorcal --help` lists the commands without importing them (and
+# numpy, scipy, matplotlib with them). A test checks they match the modules.
+SUMMARIES = {
+    "demo": "simulated aircraft and the dashboard in one command (10x faster than real time by default)",
+    "covariance": "covariance analysis of the 20-, 12- and 10-state filters over a sortie",
+    "montecarlo": "Monte Carlo of the calibration error (linear or nonlinear truth) against the covariance analysis",
+    "paper": "reproduce the paper's figures and claims: Markdown report, PNG figures and numbers.json",
+    "sim": "simulated aircraft: send a sortie as MAVLink to any connection string, or write a .tlog",
+    "live": "run the gateway on a MAVLink link: filters, live VOR error profile, recording, forwarding",
+    "tui": "terminal dashboard: live VOR error profile, filters side by side, link health (live link or log)",
+    "process": "post-process a .tlog or .mcap sortie into a calibration report",
+}
 
-def _modules() -> dict[str, object]:
-    return {name: importlib.import_module(f"vorcal_link.commands.{mod}") for name, mod in COMMANDS.items()}
+ALL = "*"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _module(name: str):
+    return importlib.import_module(f"vorcal_link.commands.{COMMANDS[name]}")
+
+
+def build_parser(command: str | None = ALL) -> argparse.ArgumentParser:
+    """The ``vorcal`` parser. Only ``command``'s module is imported and its arguments added
+    (None: no command's, enough for the top-level help; ALL: every command's)."""
     parser = argparse.ArgumentParser(
         prog="vorcal",
         description="Check and calibrate a VOR from a circling aircraft: INS, laser range, "
@@ -45,15 +62,25 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"vorcal {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, mod in _modules().items():
-        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
-        mod.add_arguments(p)
-        p.set_defaults(run=mod.run)
+    for name in COMMANDS:
+        mod = _module(name) if command in (ALL, name) else None
+        summary = mod.HELP if mod else SUMMARIES.get(name) or _module(name).HELP
+        p = sub.add_parser(name, help=summary, description=summary)
+        if mod:
+            mod.add_arguments(p)
+            p.set_defaults(run=mod.run)
     return parser
 
 
+def command_in(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names: its first word (the top level has no options with values)."""
+    first = next((a for a in argv if not a.startswith("-")), None)
+    return first if first in COMMANDS else None
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(command_in(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "run", None):
         parser.print_help()
