@@ -43,6 +43,11 @@ EXTRAPOLATE_S = 0.25
 (10 Hz positions: 0.1 s at 1.3 m/s^2 is 7 mm off a straight line), rather than waiting for the
 next INS sample: that keeps the live latency to the compute time."""
 OUTAGE_FACTOR = 2.5
+MAX_VOR_QUEUE = 4096
+"""VOR samples waiting for INS coverage (about 13 minutes at 5 Hz): beyond that the newest are
+dropped, so no flood can grow the queue."""
+MAX_PENDING = 256
+"""Laser shots waiting for their pair or for INS coverage; beyond that the newest are dropped."""
 
 
 def _interp(ts: deque, vs: deque, t: float) -> Any:
@@ -81,21 +86,35 @@ class InsBuffer:
 
     @staticmethod
     def _push(ts: deque, vs: deque, t: float, v: Any) -> None:
-        if ts and t <= ts[-1]:
+        """Insert in time order: a late sample fills its place instead of being lost, and one
+        sample out of order never empties the buffer (the window is cut from the newest, and
+        a sample older than the window is dropped, not inserted)."""
+        if not ts or t > ts[-1]:
+            ts.append(t)
+            vs.append(v)
+            while ts and ts[0] < t - INS_WINDOW_S:
+                ts.popleft()
+                vs.popleft()
             return
-        ts.append(t)
-        vs.append(v)
-        while ts and ts[0] < t - INS_WINDOW_S:
-            ts.popleft()
-            vs.popleft()
+        i = bisect.bisect_left(ts, t)
+        if t < ts[-1] - INS_WINDOW_S or ts[i] == t:
+            return  # too old to place, or a second sample for the same instant
+        ts.insert(i, t)
+        vs.insert(i, v)
+
+    def clear(self) -> None:
+        """Forget every sample (the aircraft's clock was re-based)."""
+        for d in (self.pos_t, self.pos, self.att_t, self.att, self.baro_t, self.baro):
+            d.clear()
 
     def add_position(self, t: float, lat: float, lon: float, alt: float, v_n: float, v_e: float) -> None:
         self._push(self.pos_t, self.pos, t, np.array([lat, lon, v_n, v_e]))
         self.gps_alt = alt
 
     def add_attitude(self, t: float, roll: float, pitch: float, yaw: float) -> None:
-        if self.att:
-            yaw = self.att[-1][2] + math.remainder(yaw - self.att[-1][2], 2 * math.pi)
+        if self.att:  # unwrap against the neighbour in time (a late sample goes in the middle)
+            i = min(bisect.bisect_left(self.att_t, t), len(self.att) - 1)
+            yaw = self.att[i][2] + math.remainder(yaw - self.att[i][2], 2 * math.pi)
         self._push(self.att_t, self.att, t, np.array([roll, pitch, yaw]))
 
     def add_baro(self, t: float, alt: float) -> None:
@@ -259,19 +278,39 @@ class Pipeline:
     def _on_altitude(self, m: Any) -> None:
         self.ins.add_baro(m.time_usec / 1e6, m.altitude_amsl)
 
+    def _pending_shot(self, key: int) -> dict[str, Any]:
+        """The shot waiting at ``key``; the dict is bounded: past MAX_PENDING the newest shot
+        (the one furthest ahead, a forged far-future stamp first) is dropped."""
+        if key not in self.pending and len(self.pending) >= MAX_PENDING:
+            newest = max(self.pending)
+            if key > newest:
+                return {}  # a throwaway: the newest shot is not displaced by a newer one
+            del self.pending[newest]
+        return self.pending.setdefault(key, {})
+
     def _on_laser(self, m: Any) -> None:
         if m.flags & 1:  # VALID
-            self.pending.setdefault(m.time_usec, {})["range"] = float(m.range_m)
+            self._pending_shot(m.time_usec)["range"] = float(m.range_m)
 
     def _on_angles(self, m: Any) -> None:
         if m.flags & 1:
-            p = self.pending.setdefault(m.time_usec, {})
+            p = self._pending_shot(m.time_usec)
             p["az"], p["el"] = float(m.azimuth_rad), float(m.elevation_rad)
 
     def _on_vor(self, m: Any) -> None:
+        """Queue a VOR sample in time order (a late or far-future sample takes its place and
+        blocks nothing behind it); the queue is bounded, the newest dropped first."""
         t = m.time_usec / 1e6
-        if m.flags & 1 and (self.t_filter is None or t >= self.t_filter):  # older: too late to place
-            self.vor_queue.append((t, float(m.radial_deg) % 360.0))
+        if not (m.flags & 1) or (self.t_filter is not None and t < self.t_filter):  # older: too late to place
+            return
+        q = self.vor_queue
+        item = (t, float(m.radial_deg) % 360.0)
+        if not q or t >= q[-1][0]:
+            q.append(item)
+        else:
+            q.insert(bisect.bisect_right(q, item), item)
+        if len(q) > MAX_VOR_QUEUE:
+            q.pop()
 
     def _on_sim_state(self, m: Any) -> None:
         lat = m.lat_int * 1e-7 if getattr(m, "lat_int", 0) else m.lat
@@ -283,7 +322,21 @@ class Pipeline:
     def _clock(self, t: float) -> None:
         if self.t_first is None:
             self.t_first = t
-        self.t_last = t
+        self.t_last = max(self.t_last, t)  # a late position does not turn the clock back
+
+    def restart_clock(self) -> None:
+        """The aircraft's clock was re-based (a rebooted sender, confirmed by the validator):
+        samples stamped on the old clock can no longer be placed, so they are dropped; the
+        filters keep their estimates and propagate from the first sample on the new clock."""
+        self.ins.clear()
+        self.pending.clear()
+        self.vor_queue.clear()
+        self.t_filter = None
+        self.last_measurement_t = None
+        self.t_first = None
+        self.t_last = 0.0
+        self._notice(0.0, "warning", "the aircraft's clock was re-based (sender restarted?): INS buffer and "
+                                     "queued measurements dropped")
 
     # ------------------------------------------------------------------ processing in time order
 
