@@ -28,6 +28,7 @@ COMMANDS = {
     "live": "live",
     "tui": "tui",
     "process": "process",
+    "reduce": "reduce",
 }
 
 # Each module's HELP, so that `vorcal --help` lists the commands without importing them (and

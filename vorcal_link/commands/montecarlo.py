@@ -30,8 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 class ProgressBar:
     """A text bar on ``stream``: redrawn in place on a terminal, a few plain lines otherwise."""
 
-    def __init__(self, stream: TextIO | None = None, width: int = 30, lines: int = 4):
+    def __init__(self, stream: TextIO | None = None, width: int = 30, lines: int = 4, label: str = "montecarlo"):
         self.stream = stream or sys.stderr
+        self.label = label
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.width, self.lines = width, lines
         self.next_line = 0.0
@@ -47,7 +48,7 @@ class ProgressBar:
             self.stream.flush()
             self.last = text
         elif fraction >= self.next_line - 1e-12:
-            print(f"montecarlo: {100 * fraction:3.0f}%  {what}", file=self.stream, flush=True)
+            print(f"{self.label}: {100 * fraction:3.0f}%  {what}", file=self.stream, flush=True)
             self.next_line = (np.floor(fraction * self.lines + 1e-9) + 1) / self.lines
 
     def close(self) -> None:
