@@ -42,6 +42,7 @@ SUMMARIES = {
     "live": "run the gateway on a MAVLink link: filters, live VOR error profile, recording, forwarding",
     "tui": "terminal dashboard: live VOR error profile, filters side by side, link health (live link or log)",
     "process": "post-process a .tlog or .mcap sortie into a calibration report",
+    "reduce": "find the best N-state reduced filter: subsets of the Markov states ranked by true sigma_cal",
 }
 
 ALL = "*"
