@@ -249,7 +249,7 @@ class VorcalApp(App[None]):
 
     def action_help(self) -> None:
         if not isinstance(self.screen, HelpScreen):
-            self.push_screen(HelpScreen())
+            self.push_screen(HelpScreen(*(v for _, v in self.tolerances)))
 
     def export_text(self) -> str:
         """The current screen as plain text (a README capture), as export_screenshot renders it."""

@@ -15,7 +15,7 @@ from textual.app import ComposeResult, RenderResult
 from textual.binding import Binding
 from textual.containers import VerticalScroll
 from textual.screen import ModalScreen
-from textual.widgets import DataTable, Markdown, Static
+from textual.widgets import DataTable, Static
 from textual_plotext import PlotextPlot
 
 from vorcal_link.gateway import Snapshot
@@ -63,6 +63,8 @@ class ProfilePlot(SafePlot):
     three visible points, which is exactly how a profile starts.
     """
 
+    # each series has its own glyph, so the legend reads without colour too
+    TRUTH_MARK = "•"
     LEGEND = ("[cyan]▞ estimate[/]  [blue]⣀ ±1σ[/]  {truth}[yellow]─ alignment[/]  [red]─ bends[/]")
 
     def show(self, filter_name: str, profile: dict[str, np.ndarray] | None,
@@ -70,13 +72,14 @@ class ProfilePlot(SafePlot):
         plt = self.plt
         plt.clear_data()
         plt.title(f"Station error by bearing, {filter_name}-state filter")
-        self.border_subtitle = self.LEGEND.format(truth="[green]⣀ true station[/]  " if truth is not None else "")
+        self.border_subtitle = self.LEGEND.format(
+            truth=f"[green]{self.TRUTH_MARK} true station[/]  " if truth is not None else "")
         plt.xlabel("bearing from station (deg true)")
         plt.xlim(0, 360)
         plt.xticks([0, 45, 90, 135, 180, 225, 270, 315, 360])
         extent = 0.0
         if truth is not None:
-            plt.plot(truth[0], truth[1], marker="braille", color="green")
+            plt.plot(truth[0], truth[1], marker=self.TRUTH_MARK, color="green")
             extent = max(extent, float(np.max(np.abs(truth[1]))))
         if profile is not None:
             filled = profile["count"] > 0
@@ -110,7 +113,11 @@ class ProfilePlot(SafePlot):
 
 
 class PositionPlot(SafePlot):
-    """Where the aircraft is: its corrected track north/east of the station (the origin)."""
+    """Where the aircraft is: its corrected track north/east of the station (the origin).
+
+    North is up: the axis names are written at the ends of the axes (plotext would put a
+    y label at the bottom, beside the x label).
+    """
 
     def show(self, track: Sequence[tuple[float, float]], now: tuple[float, float] | None,
              radius_m: float) -> None:
@@ -131,8 +138,8 @@ class PositionPlot(SafePlot):
         plt.ylim(-lim, lim)
         plt.xticks(nice_ticks(lim, 7))
         plt.yticks(nice_ticks(lim, 7))
-        plt.xlabel("east")
-        plt.ylabel("north")
+        plt.text("north ↑", 0.0, 0.92 * lim, color="white", alignment="center")
+        plt.text("east →", 0.98 * lim, 0.08 * lim, color="white", alignment="right")
         self.refresh()
 
 
@@ -254,31 +261,27 @@ class NoticeLog(Static):
 
 
 HELP = """\
-# vorcal dashboard
+[b]vorcal dashboard[/b]: the VOR error profile fills in bin by bin as the
+aircraft circles. The gateway runs the filters; this screen shows them.
 
-The VOR error profile builds up bin by bin as the aircraft circles the station. The gateway
-runs the filters in the background; this screen only shows their state.
+ [b]1 2 3[/b]  show the 20-, 12- or 10-state filter
+ [b]p[/b]      pause / resume (incoming messages wait until you resume)
+ [b]s[/b]      save a calibration report now (timestamped directory)
+ [b]r[/b]      start / stop recording to a timestamped MCAP file
+ [b]q[/b]      quit (in the demo, stops the simulator too)
 
-| key | action |
-|-----|--------|
-| `1` `2` `3` | show the 20-, 12- or 10-state filter |
-| `p` | pause / resume processing (incoming messages wait until you resume) |
-| `s` | save a calibration report now (timestamped directory) |
-| `r` | start / stop recording to a timestamped MCAP file |
-| `?` | this help |
-| `q` | quit (stops the simulator too, in the demo) |
-
-**Plot**: cyan = bin estimate (radial minus reference bearing), blue = ±1σ,
-green = true station error (simulation only), yellow/red = flight-inspection tolerances
-(alignment ±2°, bends ±3.5°).
-
-**Table**: σcal° is the filter's calibration sigma at the current bearing; mean|e|° and
-max|e|° compare the profile points with the true station error when it is known (simulation);
-NIS is the normalised innovation squared per degree of freedom over the last updates (about 1
-when consistent); NEES (horizontal position) needs the simulator's truth; ν are the last
-innovations (range in m, azimuth and elevation in mrad); gated counts rejected measurements.
-
-Press `escape` to close.
+[b]profile[/b]  ▞ bin estimate (radial minus reference bearing)  ⣀ ±1σ
+         • true station error (simulation only)
+         ─ tolerances: alignment ±{alignment:g}°, bends ±{bends:g}°
+[b]position[/b] corrected track, north up; + the VOR, @ the aircraft
+[b]filters[/b]  σcal° calibration σ at the current bearing; mean|e|°,
+         max|e|° the profile against the true error (simulation);
+         NIS normalised innovation squared per dof (about 1 when
+         consistent); NEES position error against the simulator's
+         truth; ν last innovations (range m, azimuth, elevation
+         mrad); gated: measurements the gate rejected
+[b]link[/b]     heartbeat age, loss, signing, rejects, rates by type
+[dim]escape, ? or q closes this help[/dim]
 """
 
 
@@ -287,6 +290,11 @@ class HelpScreen(ModalScreen[None]):
 
     BINDINGS = [Binding("escape,question_mark,q", "app.pop_screen", "close")]
 
+    def __init__(self, alignment_tol_deg: float = 2.0, bends_tol_deg: float = 3.5) -> None:
+        super().__init__()
+        self.text = HELP.format(alignment=alignment_tol_deg, bends=bends_tol_deg)
+
     def compose(self) -> ComposeResult:
+        # fits 80x24 without scrolling (tested); the scroll is for smaller terminals still
         with VerticalScroll(id="help"):
-            yield Markdown(HELP)
+            yield Static(self.text)

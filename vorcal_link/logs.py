@@ -79,6 +79,10 @@ class LogError(VorcalError):
     """A log file is missing, of unknown type, truncated or corrupt; the message is one line."""
 
 
+class DamagedLogError(LogError):
+    """A truncated or corrupt record, met without ``salvage``: salvaging would read past it."""
+
+
 class TlogRecord(NamedTuple):
     """One framed packet. ``offset`` is the tlog record's byte offset (for MCAP: the offset of
     the chunk that holds it), so a problem can be pointed at in the file."""
@@ -474,7 +478,7 @@ def _tlog_scan(
                 if fr.startswith("CRC"):
                     stats.crc_errors += 1
                 if not salvage:
-                    raise LogError(f"{path}: corrupt tlog record at offset {pos}: {fr}")
+                    raise DamagedLogError(f"{path}: corrupt tlog record at offset {pos}: {fr}")
                 q = _resync(buf, pos + 1, end, crc_ids, last_t)
                 if q >= end:
                     stats.truncated = True
@@ -951,8 +955,7 @@ def _mcap_error(path: Path, exc: BaseException | None) -> LogError:
     where = _mcap_damage(path)
     if where is not None:
         off, why = where
-        return LogError(f"{path}: corrupt or truncated mcap at offset {off}: {why}; "
-                        "salvage=True recovers the complete chunks")
+        return DamagedLogError(f"{path}: corrupt or truncated mcap at offset {off}: {why}")
     return LogError(f"{path}: unreadable mcap: {type(exc).__name__}: {exc}")
 
 
@@ -1050,7 +1053,7 @@ def _mcap_messages(
                 stats.truncated = True
                 stats.skipped_bytes += max(0, end - pos)
                 if not salvage:
-                    raise LogError(msg) from exc
+                    raise DamagedLogError(msg) from exc
                 done = True
         while heap:
             t, _, topic, data, off = heapq.heappop(heap)
@@ -1104,7 +1107,7 @@ def iter_mcap_mavlink(
                 msgid = _packet_msgid(raw)
             except (ValueError, KeyError, UnicodeDecodeError) as exc:
                 if not salvage:
-                    raise LogError(
+                    raise DamagedLogError(
                         f"{p}: bad MAVLink message in chunk at offset {off}: {exc}"
                     ) from exc
                 stats.skipped_bytes += len(data)

@@ -70,6 +70,27 @@ def add_source_options(p: argparse.ArgumentParser, what: str = "") -> None:
     p.add_argument("--record", metavar="FILE.mcap", help="record everything to MCAP (flushed twice a second)")
 
 
+LOG_SUFFIXES = (".tlog", ".mcap")
+
+
+def check_log_file(path: str) -> Path:
+    """A recording to read: it must exist and be a .tlog or .mcap (checked before any work starts)."""
+    from ..logs import LogError
+
+    p = Path(path)
+    if p.suffix.lower() not in LOG_SUFFIXES:
+        kind = f"a {p.suffix} file" if p.suffix else "a file without an extension"
+        raise LogError(f"{path}: {kind} is not a recording (expected a .tlog or .mcap log)")
+    if not p.is_file():
+        raise LogError(f"no such log file: {path}")
+    return p
+
+
+def salvage_hint(exc: Exception) -> str:
+    """A damaged-log error as the user should read it: with the option that reads past the damage."""
+    return f"{exc} (--salvage recovers every complete record)"
+
+
 def parse_speed(text: str, option: str) -> float | None:
     """A speed-up against real time: a positive number, or 'max' (None: as fast as possible)."""
     from ..errors import UsageError

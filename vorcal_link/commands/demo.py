@@ -23,7 +23,7 @@ from pathlib import Path
 from .. import report
 from ..gateway import Gateway, Snapshot
 from . import common
-from .tui import add_dashboard_options, station_truth, wait_bound
+from .tui import add_dashboard_options, require_terminal, station_truth, wait_bound
 
 HELP = "simulated aircraft and the dashboard in one command (10x faster than real time by default)"
 STOP_TIMEOUT_S = 3.0
@@ -150,6 +150,8 @@ def run(args: argparse.Namespace) -> int:
         from .. import link
 
         signing = link.SigningConfig(link.load_signing_key(args.signing_key))
+    if args.headless is None:
+        require_terminal("use --headless SECONDS to run without one and print a JSON summary")
     # TCP on loopback: its flow control holds the simulator back if the dashboard falls behind
     # (at --rate max the simulator outruns any UDP receiver in Python, and UDP would drop)
     port = free_tcp_port()

@@ -7,6 +7,7 @@ import sys
 
 from .. import report
 from ..gateway import Gateway
+from ..logs import DamagedLogError, LogError
 from ..process import summarise, write_report
 from . import common
 
@@ -25,6 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    common.check_log_file(args.log)
     s = common.scenario_from(args)
     truth = None
     if args.truth:
@@ -36,7 +38,10 @@ def run(args: argparse.Namespace) -> int:
     gw = Gateway(s, args.log, designs=common.designs_from(args, s), keep_history=True, salvage=args.salvage,
                  truth_profile=truth)
     common.status(f"processing {args.log} ...")
-    gw.run()
+    try:
+        gw.run()
+    except DamagedLogError as exc:
+        raise LogError(common.salvage_hint(exc)) from None
     stats = gw.log_stats
     if stats is not None and (stats.skipped_bytes or stats.truncated):
         common.status(f"salvaged: skipped {stats.skipped_bytes} bytes, {stats.resyncs} resyncs")

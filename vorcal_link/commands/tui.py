@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -56,6 +57,12 @@ def station_truth(s: Scenario) -> Callable[[Any], Any] | None:
     return lambda bearing_rad: station_error_deg(bearing_rad, s)
 
 
+def require_terminal(instead: str) -> None:
+    """The dashboard draws with terminal escape codes: into a pipe or a file they are garbage."""
+    if not (sys.stdout.isatty() and sys.stdin.isatty()):
+        raise UsageError(f"the dashboard needs a terminal (stdout or stdin is not one); {instead}")
+
+
 def wait_bound(gw: Gateway, timeout: float = BIND_TIMEOUT_S) -> None:
     """Until a started gateway has its link open, so a bad URL or a busy port is one line on the
     terminal rather than a dashboard with nothing in it (and UDP sent before would be lost)."""
@@ -86,6 +93,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         gw.start()
         wait_bound(gw)
+    try:
+        require_terminal("for a status line use 'vorcal live' with the same --connect")
+    except UsageError:
+        gw.stop()
+        raise
     app = VorcalApp(gw, out_dir=args.out, start_gateway=spec.is_file)
     try:
         app.run()
