@@ -175,14 +175,14 @@ def test_forward_publishes_our_outputs_to_a_ground_station(tmp_path):
     gw.start()
     sim = start_sim(f"udpout:127.0.0.1:{p_in}", "100", "--duration", "200")
     seen: dict[str, int] = {}
-    t_end = time.monotonic() + 60
-    while time.monotonic() < t_end and sim.poll() is None or time.monotonic() < t_end and not seen:
+    t_end = time.monotonic() + 180  # bounds a failure only: the loop ends when everything has arrived
+    while time.monotonic() < t_end and not (seen.get("VORCAL_FILTER_STATUS", 0) >= 3
+                                            and seen.get("VORCAL_PROFILE_POINT", 0) > 100):
         m = gcs.recv_match(blocking=True, timeout=0.5)
         if m is not None:
             seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
-        if sim.poll() is not None and len(seen) > 3:
-            break
     gw.stop()
+    sim.wait(timeout=120)
     assert seen.get("VORCAL_FILTER_STATUS", 0) >= 3 and seen.get("VORCAL_PROFILE_POINT", 0) > 100
     assert seen.get("ATTITUDE", 0) > 100  # the aircraft's own traffic is forwarded too
 

@@ -44,7 +44,8 @@ def laser(tx, t: int, range_m: float = 10000.5, strength: float = 0.5, flags: in
     return tx.mav.vorcal_laser_range_encode(t, range_m, strength, flags)
 
 
-def collect(rx: MavlinkReceiver, n: int, timeout: float = 2.0) -> list:
+def collect(rx: MavlinkReceiver, n: int, timeout: float = 30.0) -> list:
+    """Poll until ``n`` messages arrived; the timeout only bounds a failure (CI is loaded)."""
     got: list = []
     end = time.monotonic() + timeout
     while len(got) < n and time.monotonic() < end:
@@ -52,7 +53,7 @@ def collect(rx: MavlinkReceiver, n: int, timeout: float = 2.0) -> list:
     return got
 
 
-def settle(rx: MavlinkReceiver, until: Callable[[], bool], timeout: float = 2.0) -> list:
+def settle(rx: MavlinkReceiver, until: Callable[[], bool], timeout: float = 30.0) -> list:
     """Poll until a condition on the receiver holds (rejects are not returned by poll)."""
     got: list = []
     end = time.monotonic() + timeout
@@ -260,10 +261,10 @@ def test_tcp_client_reconnects_after_drop():
         peer.sendall(mod.MAVLink_vorcal_laser_range_message(1, 5000.0, 0.5, 1).pack(encoder))
         assert [m.time_usec for _, m in collect(rx, 1)] == [1]
         peer.close()
-        settle(rx, lambda: not rx.connected, timeout=1.0)
+        settle(rx, lambda: not rx.connected)
         assert not rx.stats().connected
         listener.settimeout(2.0)
-        settle(rx, lambda: rx.reconnects > 0, timeout=1.0)
+        settle(rx, lambda: rx.reconnects > 0)
         peer2, _ = listener.accept()
         peer2.sendall(mod.MAVLink_vorcal_laser_range_message(2, 5001.0, 0.5, 1).pack(encoder))
         assert [m.range_m for _, m in collect(rx, 1)] == [5001.0]
@@ -425,7 +426,7 @@ def test_garbage_over_udp_is_counted_never_raised(udp):
             raw.send(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))))
         raw.send(b"")
         link.send(tx, laser(tx, 2, range_m=2345.5))  # still decoded after all that
-        got = settle(rx, lambda: rx.stats().accepted >= 2, timeout=3.0)
+        got = settle(rx, lambda: rx.stats().accepted >= 2)
         assert [m.range_m for _, m in got] == [2345.5]
         rejects = rx.stats().rejects
         for reason, frames in cases.items():

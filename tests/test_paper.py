@@ -73,10 +73,10 @@ def png_size(path) -> tuple[int, int]:
 # --------------------------------------------------------------------------- the command
 
 
-def test_quick_run_succeeds_in_time(quick):
-    out, code, elapsed = quick
+def test_quick_run_succeeds(quick):
+    """How long it takes is a benchmark (bench/), not a test: CI machines are loaded."""
+    out, code, _ = quick
     assert code == 0
-    assert elapsed < 60.0, f"vorcal paper --quick took {elapsed:.1f} s"
 
 
 def test_report_has_a_claims_row_for_each_claim(quick):

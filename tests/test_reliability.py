@@ -175,7 +175,7 @@ def test_signed_sortie_rejects_unsigned_forged_and_replayed_packets(tmp_path, ke
         for frame in recorded:
             raw.sendto(frame, ("127.0.0.1", port))
         raw.close()
-        wait_for(lambda: gw.snapshot().link.rejects.get("replay", 0) >= len(recorded), timeout=5)
+        wait_for(lambda: gw.snapshot().link.rejects.get("replay", 0) >= len(recorded))
         snap = gw.snapshot()
     finally:
         unsigned.close()
@@ -219,8 +219,9 @@ def test_cli_sim_live_and_forward_sign_with_the_same_key(tmp_path, key_file):
         sim = start_sim(f"udpout:127.0.0.1:{p_in}", "--signing-key", str(key_file),
                         sortie=["--set", "orbit.circuits=0.3"])
         seen: Counter = Counter()
-        end = time.monotonic() + 60
-        while time.monotonic() < end and (sim.poll() is None or not seen):
+        end = time.monotonic() + 180  # bounds a failure only: the loop ends when everything has arrived
+        while time.monotonic() < end and (sim.poll() is None or not (
+                seen["VORCAL_FILTER_STATUS"] >= 3 and seen["VORCAL_PROFILE_POINT"] > 50 and seen["ATTITUDE"] > 100)):
             for _, m in rx.poll(0.2):
                 seen[m.get_type()] += 1
                 assert m._signed
@@ -249,7 +250,7 @@ def test_gateway_honours_allow_unsigned_heartbeat(allow):
         for k in range(3):
             link.send(tx, tx.mav.heartbeat_encode(1, 8, 0, 0, 4))
             link.send(tx, tx.mav.attitude_encode(1000 + k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-        wait_for(lambda: sum(gw.snapshot().link.rejects.values()) + gw.snapshot().link.accepted >= 6, timeout=5)
+        wait_for(lambda: sum(gw.snapshot().link.rejects.values()) + gw.snapshot().link.accepted >= 6)
         st = gw.snapshot().link
     finally:
         tx.close()
