@@ -457,17 +457,24 @@ def test_outliers_are_gated_reported_and_kept_out_of_the_solution(sensor_runs):
     assert np.nanmax(np.abs(dirty["error_deg"] - clean["error_deg"]) / clean["sigma_deg"]) < 0.5
 
 
-@pytest.mark.xfail(strict=True, reason="an outlier on the first laser shot (position sigma 3 km, so 300 m cannot be "
-                                       "gated) biases the filter; the good shots after it fail the gate until the "
-                                       "filter re-acquires (covariance reset after 3), but the bins flown before "
-                                       "that stay biased: 4 of 36 bins outside 3 sigma with seed 4")
 def test_an_outlier_on_the_first_shot_is_kept_out_too(sensor_runs):
     gw, events, path = sensor_runs["outlier_first"]
     lasers = [m for _, m in tlog_messages(path, ("VORCAL_LASER_RANGE",))]
     assert abs(lasers[0].strength - 0.3) < 1e-6  # the scenario: the first shot is an outlier
-    assert any(e["type"] == "notice" and e["level"] == "error" for e in events)  # at least it is visible
-    frac, filled = within_3_sigma(gw.pipeline)
-    assert filled == 36 and frac >= 0.95
+    t_first = lasers[0].time_usec / 1e6
+    for name, tr in gw.pipeline.tracks.items():
+        # the second shot contradicts the fix made from the first: reported, and fixed anew
+        excluded = [e for e in events if e["type"] == "notice" and e["level"] == "warning"
+                    and e["text"].startswith(f"{name}-state filter: the next shot contradicted the position fix")]
+        assert len(excluded) == 1 and excluded[0]["t"] > t_first, name
+        assert tr.filt.fixes_rejected[0] == 1 and tr.filt.reacquired[0] == 0 and tr.filt.confirmed[0], name
+        # nothing was binned before the new fix was confirmed
+        points = [e for e in events if e["type"] == "profile_point" and e["filter"] == name]
+        early = [p for p in points if p["t"] <= excluded[0]["t"]]
+        assert early and not any(p["binned"] for p in early)
+        assert all(p["validity"] == "reacquiring" for p in early)
+        frac, filled = within_3_sigma(gw.pipeline, name)
+        assert filled == 36 and frac >= 0.95, name
 
 
 def test_outage_is_bridged_and_accuracy_recovers(sensor_runs):

@@ -209,13 +209,14 @@ def _processes_with(text: str) -> list[int]:
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to look for left-over processes")
 def test_demo_headless_fills_the_profile_and_leaves_no_process(tmp_path: Path) -> None:
-    proc = subprocess.run([sys.executable, "-m", "vorcal_link.cli", "demo", "--headless", "8",
+    proc = subprocess.run([sys.executable, "-m", "vorcal_link.cli", "demo", "--headless", "12",
                            "--out", str(tmp_path)], stdin=subprocess.DEVNULL, capture_output=True,
                           text=True, timeout=60, cwd=tmp_path, start_new_session=True)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert doc["error"] is None
     assert doc["messages"] > 1000 and doc["circuits"] > 0.05
+    # bins start once the first fix is confirmed by the second shot, 30 s into the sortie
     assert all(n >= 3 for n in doc["bins_filled"].values()), doc["bins_filled"]
     assert doc["link"]["rates_hz"] and doc["mean_abs_true_error_deg"]["20"] is not None
     pid = doc["sim"]["pid"]

@@ -25,6 +25,14 @@ REACQUIRE_AFTER = 3
 classic case: a reflection on the very first shot, when the 3 km prior cannot gate it, then
 every good shot after it fails the gate). The filter then re-opens its INS covariance to P0."""
 
+CONFIRM_SHOTS = 1
+"""A first fix is confirmed by this many following shots, each consistent with it (joint chi-square
+of its innovation at ``filter.gate_probability``); until then the filter is re-acquiring and its
+position enters no profile bin."""
+
+NO_FIX, UNCONFIRMED, CONFIRMED = 0, 1, 2
+"""Fix state per run: no position fix yet (or re-acquiring), a fix not yet confirmed, confirmed."""
+
 RELINEARISE_M = 10.0
 """Iterate the update only while it moves the position by more than this: the range bends by
 d^2 / 2R over a correction d, which is 5 mm for 10 m at 10 km, far inside the 5 m range noise.
@@ -45,6 +53,8 @@ class FilterStats:
     gated: np.ndarray = field(default_factory=lambda: np.zeros(3, int))  # per component, summed over runs
     last_innovation: np.ndarray | None = None  # (runs, 3)
     last_nis: np.ndarray | None = None  # (runs,) normalised innovation squared, accepted components
+    fixes: int = 0  # closed-form position fixes made, summed over runs
+    fixes_rejected: int = 0  # fixes the following shot contradicted (the fix's shot is excluded)
 
 
 class ErrorStateFilter:
@@ -66,6 +76,10 @@ class ErrorStateFilter:
         self.gated_per_run = np.zeros((runs, 3), int)
         self.streak = np.zeros((runs, 3), int)  # consecutive gated updates per component
         self.reacquired = np.zeros(runs, int)
+        self.fix = np.full(runs, NO_FIX)  # NO_FIX, UNCONFIRMED or CONFIRMED per run
+        self.confirmations = np.zeros(runs, int)  # shots that agreed with the current fix
+        self.fixes_rejected = np.zeros(runs, int)
+        self.confirm_threshold = [np.inf] + [kalman.gate_threshold(s.filter.gate_probability, k) for k in (1, 2, 3)]
         self._P0_ins = P0[:7, :7].copy()
         self._Phi = np.eye(self.n)
         self._Q = np.zeros((self.n, self.n))
@@ -134,20 +148,37 @@ class ErrorStateFilter:
 
     def update(self, z: np.ndarray, lat, lon, alt, available: np.ndarray | None = None) -> np.ndarray:
         """Fuse range, LOS azimuth and LOS elevation ``z`` (runs, 3) taken at INS-indicated
-        position ``lat, lon, alt`` (runs,). Iterated EKF: the first update can start kilometres
-        off (Table 3 gives 3 km), where the range is not linear in the position error, so the
-        measurement is relinearised about the updated estimate. Gating is decided once, on the
-        prior. ``available`` (runs, 3) marks components that were measured at all. Returns the
-        accepted mask (runs, 3).
+        position ``lat, lon, alt`` (runs,). ``available`` (runs, 3) marks components that were
+        measured at all. Returns the accepted mask (runs, 3).
+
+        The first shot (and the first after a re-acquisition) is a position fix: the closed-form
+        inverse of the measurement (:func:`model.position_fix`) is the linearisation point, so
+        the update never iterates from kilometres away, and its covariance is the update's own
+        (range, angle, tilt/heading and baro sigmas through the Jacobian at the fix). The next
+        shot must agree with the fix (joint chi-square of its innovation); if it does not, the
+        fix and its shot are thrown out, the INS covariance is re-opened and this shot makes a
+        new fix. Later shots are an iterated EKF update with per-component gating, decided on
+        the prior.
         """
         self.flush()
         z = np.asarray(z, float).reshape(self.runs, 3)
         lat, lon, alt = (np.broadcast_to(np.asarray(a, float), (self.runs,)) for a in (lat, lon, alt))
+        avail = np.ones((self.runs, 3), bool) if available is None else np.asarray(available, bool)
+        avail = avail.reshape(self.runs, 3)
         lost = (self.streak >= REACQUIRE_AFTER).any(axis=1)
         if lost.any():
             self._reopen(lost)
+        if (self.fix == UNCONFIRMED).any():
+            self._confirm(z, lat, lon, alt, avail)
+        complete = avail[:, 0] & avail[:, 1]
+        fixing = (self.fix == NO_FIX) & complete
+        # no fix yet and no complete shot: nothing to linearise about, wait for one
+        avail = avail & ~((self.fix == NO_FIX) & ~complete)[:, None]
         x_prior, P_prior = self.x, self.P
         x_i = x_prior
+        if fixing.any():
+            x_i = x_prior.copy()
+            x_i[fixing, :2] = model.position_fix(z[fixing], lat[fixing], lon[fixing], alt[fixing], self.station)
         accept = None
         for it in range(self.iterations + 1):
             x_full = np.zeros((self.runs, model.N))
@@ -161,10 +192,9 @@ class ErrorStateFilter:
             if it == 0:
                 K, S = kalman.gain(P_prior, D, R)
                 d2 = y**2 / np.diagonal(S, axis1=-2, axis2=-1)
-                accept = d2 <= self.threshold
-                if available is not None:
-                    accept &= available
-                    y = np.where(available, y, 0.0)
+                accept = (d2 <= self.threshold) & avail
+                accept[fixing] = avail[fixing]  # a fix defines the position: no prior to gate it on
+                y = np.where(avail, y, 0.0)
                 innovation, nis = y, np.where(accept, d2, 0.0)
             Dm, ym = D * accept[..., None], y * accept
             K, _ = kalman.gain(P_prior, Dm, R)
@@ -177,9 +207,11 @@ class ErrorStateFilter:
                 break
         self.x = x_i
         self.P = kalman.joseph(P_prior, K, Dm, R)
-        rejected = ~accept if available is None else available & ~accept
-        measured = np.ones_like(accept) if available is None else available
-        self.streak = np.where(rejected, self.streak + 1, np.where(measured, 0, self.streak))
+        self.fix[fixing] = UNCONFIRMED
+        self.confirmations[fixing] = 0
+        self.stats.fixes += int(fixing.sum())
+        rejected = avail & ~accept
+        self.streak = np.where(rejected, self.streak + 1, np.where(avail, 0, self.streak))
         self.gated_per_run += rejected
         self.stats.updates += 1
         self.stats.gated += rejected.sum(axis=0)
@@ -187,7 +219,40 @@ class ErrorStateFilter:
         self.stats.last_nis = nis.sum(axis=-1)
         return accept
 
-    def _reopen(self, runs: np.ndarray) -> None:
+    def _confirm(self, z: np.ndarray, lat, lon, alt, avail: np.ndarray) -> None:
+        """Test the shot against an unconfirmed fix: y^T S^-1 y ~ chi2(k) over its k measured
+        components, on the prior. Agreeing shots count towards :data:`CONFIRM_SHOTS`; a
+        contradicted fix is dropped (its INS covariance re-opened, so this shot fixes anew)."""
+        testing = self.fix == UNCONFIRMED
+        x_full = np.zeros((self.runs, model.N))
+        x_full[:, self.index] = self.x
+        y = model.measurement_residual(z, model.expected_measurement(x_full, lat, lon, alt, self.station))
+        clat, clon, calt = model.corrected_position(x_full, lat, lon, alt)
+        D, R = measurement_model(self.s, self.design, model.measurement_matrix(clat, clon, calt, self.station))
+        S = D @ self.P @ np.swapaxes(D, -1, -2) + R
+        # components not measured: unit variance and zero innovation, so they add nothing
+        off = ~avail
+        S = np.where(off[:, :, None] | off[:, None, :], 0.0, S) + np.eye(3) * off[:, :, None]
+        y = np.where(avail, y, 0.0)
+        d2 = np.einsum("ri,ri->r", y, np.linalg.solve(S, y[..., None])[..., 0])
+        k = avail.sum(axis=1)
+        limit = np.array(self.confirm_threshold)[k]
+        tested = testing & (k > 0)
+        contradicted = tested & (d2 > limit)
+        agreed = tested & ~contradicted
+        self.confirmations[agreed] += 1
+        self.fix[agreed & (self.confirmations >= CONFIRM_SHOTS)] = CONFIRMED
+        if contradicted.any():
+            self._reopen(contradicted, lost=False)
+            self.fixes_rejected[contradicted] += 1
+            self.stats.fixes_rejected += int(contradicted.sum())
+
+    @property
+    def confirmed(self) -> np.ndarray:
+        """(runs,) True where the position fix has been confirmed by a following shot."""
+        return self.fix == CONFIRMED
+
+    def _reopen(self, runs: np.ndarray, lost: bool = True) -> None:
         """Reset the INS-error covariance of ``runs`` to P0 (keeping the estimate), so the next
         measurement is weighed as at the start of the sortie."""
         P = self.P[runs]
@@ -196,7 +261,9 @@ class ErrorStateFilter:
         P[:, :7, :7] = self._P0_ins
         self.P[runs] = P
         self.streak[runs] = 0
-        self.reacquired[runs] += 1
+        self.fix[runs] = NO_FIX  # the next complete shot fixes the position again
+        if lost:
+            self.reacquired[runs] += 1
 
     def is_positive_definite(self) -> np.ndarray:
         """(runs,) False where the covariance has lost positive definiteness (divergence)."""

@@ -259,6 +259,42 @@ def expected_measurement(x: np.ndarray, lat, lon, alt, station: Station) -> np.n
     return np.stack([rng + x[..., IDX["dR"]], az, el], axis=-1)
 
 
+def position_fix(z: np.ndarray, lat, lon, alt, station: Station, passes: int = 4) -> np.ndarray:
+    """Position errors (..., 2) = (dr_N, dr_E) of the indicated position from one shot, in
+    closed form: the aircraft is the station less the range along the line of sight.
+
+    With the platform azimuth ``az`` of the line of sight, the range ``r`` and the barometric
+    height for the vertical, the station lies d below the aircraft and rho_h = sqrt(r^2 - d^2)
+    away horizontally, so in the NED frame at the aircraft
+
+        p = station - C_n^e (rho_h cos az, rho_h sin az, d).
+
+    That frame is the one at the answer: each pass re-evaluates it at the new position (it turns
+    by 0.16 mrad per km moved, so four passes from 3 km off are at the micrometre). The
+    elevation is not used: baro and range fix the vertical. Tilt, heading, baro and range
+    errors are taken as zero here; the filter's update about this point carries their
+    uncertainty into the fix's covariance. Inverse of :func:`expected_measurement` for x with
+    only dr_N, dr_E set.
+    """
+    z = np.asarray(z, float)
+    lat, lon, alt = np.broadcast_arrays(*(np.asarray(a, float) for a in (lat, lon, alt)))
+    r, az = z[..., 0], z[..., 1]
+    m, n = geometry.radii(lat)
+    st = station.ecef
+    lat_t, lon_t = lat.copy(), lon.copy()
+    for _ in range(passes):
+        C = geometry.ecef_to_ned_matrix(lat_t, lon_t)
+        p = geometry.geodetic_to_ecef(lat_t, lon_t, alt)
+        d = np.einsum("...ij,...j->...i", C, st - p)[..., 2]
+        rho_h = np.sqrt(np.maximum(r**2 - d**2, 0.0))
+        rho = np.stack([rho_h * np.cos(az), rho_h * np.sin(az), d], axis=-1)
+        moved = np.einsum("...ij,...j->...i", C, st - p - np.einsum("...ji,...j->...i", C, rho))
+        mt, nt = geometry.radii(lat_t)
+        lat_t = lat_t + moved[..., 0] / (mt + alt)
+        lon_t = lon_t + moved[..., 1] / ((nt + alt) * np.cos(lat_t))
+    return np.stack([(lat - lat_t) * (m + alt), (lon - lon_t) * (n + alt) * np.cos(lat)], axis=-1)
+
+
 def wrap_pi(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 

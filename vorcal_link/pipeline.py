@@ -178,6 +178,7 @@ class ProfilePoint:
     count: int
     true_error_deg: float | None = None
     binned: bool = True
+    validity: str = "ok"  # ok, reacquiring (no confirmed fix), inconsistent, bridged (see VALIDITY)
 
     def event(self) -> dict:
         return {"type": "profile_point", **self.__dict__}
@@ -215,6 +216,8 @@ class Track:
     truth_residual: calibration.Profile | None = None  # binned (error - true station error), in simulation
     diverged_noted: bool = False
     reacquired_noted: int = 0
+    fixes_rejected_noted: int = 0
+    confirmed_noted: bool = False
 
 
 class Pipeline:
@@ -439,12 +442,25 @@ class Pipeline:
                 tr.reacquired_noted = int(f.reacquired[0])
                 self._notice(t, "error", f"{f.name}-state filter re-acquiring: {REACQUIRE_AFTER} measurements in a "
                                          "row failed the gate, so its position covariance was reset")
+            self._note_fix(tr, t)
             rejected = available & ~accept[0]
             if rejected.any():
                 names = ", ".join(n for n, r in zip(model.MEASUREMENTS, rejected, strict=True) if r)
                 self._notice(t, "warning", f"{f.name}-state filter gated an outlier ({names})")
             tr.nis_window.append((f.stats.last_nis[0], int(accept[0].sum())))
             self._status(tr, t, lat, lon, alt, true_pos)
+
+    def _note_fix(self, tr: Track, t: float) -> None:
+        """Notices for the first fix: contradicted (its shot excluded) or confirmed."""
+        f = tr.filt
+        if f.fixes_rejected[0] > tr.fixes_rejected_noted:
+            tr.fixes_rejected_noted = int(f.fixes_rejected[0])
+            self._notice(t, "warning", f"{f.name}-state filter: the next shot contradicted the position fix, so the "
+                                       "fix's shot is excluded as an outlier and the position fixed anew")
+        confirmed = bool(f.confirmed[0])
+        if confirmed and not tr.confirmed_noted:
+            self._notice(t, "info", f"{f.name}-state filter: position fix confirmed by the next shot")
+        tr.confirmed_noted = confirmed
 
     def _status(self, tr: Track, t: float, lat, lon, alt, true_pos) -> None:
         f = tr.filt
@@ -495,7 +511,9 @@ class Pipeline:
         for j, tr in enumerate(tracks):
             b, e, sg = bearing[j * n:(j + 1) * n], err[j * n:(j + 1) * n], sigma[j * n:(j + 1) * n]
             b_deg = np.degrees(b)
-            use = sg <= self.s.calibration.max_point_sigma_deg
+            confirmed = bool(tr.filt.confirmed[0])
+            validity = "ok" if confirmed else "reacquiring"
+            use = (sg <= self.s.calibration.max_point_sigma_deg) & confirmed
             idx = tr.profile.bin_of(b_deg)
             tr.profile.add(b_deg[use], e[use], sg[use])
             counts = tr.profile.count[idx]
@@ -507,7 +525,7 @@ class Pipeline:
             for i in range(n):
                 self.events.append(ProfilePoint(
                     float(t[i]), tr.filt.name, float(b_deg[i]), float(e[i]), float(sg[i]), int(idx[i]),
-                    int(counts[i]), None if truth is None else float(truth[i]), bool(use[i])).event())
+                    int(counts[i]), None if truth is None else float(truth[i]), bool(use[i]), validity).event())
         self._track_progress(float(np.degrees(bearing[n - 1])), float(np.hypot(*ned[n - 1, :2])), ned[n - 1])
 
     def _vor_errors(self, x, P_rr, dt, radial, lat, lon, alt):
