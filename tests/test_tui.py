@@ -167,6 +167,41 @@ def test_record_key_toggles_a_readable_mcap(sortie_tlog: Path, tmp_path: Path) -
     it.close()
 
 
+def test_filter_keys_and_table_follow_the_configured_filters(sortie_tlog: Path, tmp_path: Path) -> None:
+    """Four filters, two of them the scenario's own: keys 1-4 select them in order, the table
+    and the footer name them, and a fifth key does nothing."""
+    from vorcal_link.filters import parse_filters
+
+    s = config.load(overrides={"filters.mine.keep": ["na_N", "sa_N"], "filters.cons.keep": ["na_N"],
+                               "filters.cons.treatment": "consider"})
+    names = ["10", "mine", "20", "cons"]
+    gw = Gateway(s, str(sortie_tlog), designs=parse_filters(",".join(names), s), truth_profile=station_truth(s))
+    app = VorcalApp(gw, out_dir=tmp_path)
+
+    async def scenario() -> None:
+        async with app.run_test(size=SIZE) as pilot:
+            await until(pilot, lambda: app.latest is not None and app.latest.done, 30, "the replay to end")
+            await redrawn(pilot, app)
+            assert app.selected == "20"  # the full filter first, wherever it is in the list
+            table = app.query_one(FilterTable)
+            assert [str(k.value) for k in table.rows] == names
+            text = app.export_text()
+            assert "mine" in text and "cons" in text and "10-state" in text
+            for key, name in (("4", "cons"), ("2", "mine"), ("1", "10"), ("3", "20")):
+                await pilot.press(key)
+                await redrawn(pilot, app)
+                assert app.selected == name and selected_row(app) == name
+            title = "Station error by bearing, mine filter"
+            await pilot.press("2")
+            await redrawn(pilot, app)
+            assert title in app.export_text()
+            await pilot.press("5")
+            await pilot.pause(0.2)
+            assert app.selected == "mine"
+
+    asyncio.run(scenario())
+
+
 # ------------------------------------------------------------------------------ commands
 
 

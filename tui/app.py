@@ -26,6 +26,7 @@ from textual.reactive import reactive
 from textual.widgets import DataTable, Footer, Header
 from textual.worker import get_current_worker
 
+from vorcal_link.filters import label
 from vorcal_link.gateway import Gateway, Snapshot, save_report
 
 from .widgets import FilterTable, HelpScreen, LinkPanel, NoticeLog, PositionPlot, ProfilePlot, SortiePanel
@@ -35,7 +36,7 @@ PLOT_PERIOD_S = 0.5  # a plotext plot costs ~20 ms of GIL time to build: the gat
 MAX_TOASTS_PER_TICK = 3  # an outlier storm must not bury the screen in toasts
 NOTICE_LINES = 4
 SHORT_SCREEN_ROWS = 36
-FILTER_KEYS = {"1": "20", "2": "12", "3": "10"}
+FILTER_KEYS = "123456"  # the n-th key shows the n-th filter the gateway runs (at most 6 run)
 SEVERITY = {"info": "information", "warning": "warning", "error": "error"}
 
 
@@ -49,7 +50,6 @@ class VorcalApp(App[None]):
     CSS_PATH = "app.tcss"
     TITLE = "vorcal"
     BINDINGS = [
-        *(Binding(k, f"select_filter('{name}')", f"{name}-state") for k, name in FILTER_KEYS.items()),
         Binding("p", "toggle_pause", "pause"),
         Binding("s", "save_report", "save report"),
         Binding("r", "toggle_recording", "record"),
@@ -74,6 +74,8 @@ class VorcalApp(App[None]):
         self.quit_after_s = quit_after_s
         self.period = 1.0 / min(redraw_hz, REDRAW_HZ)
         self.filter_names = list(gateway.pipeline.tracks)
+        for key, name in zip(FILTER_KEYS, self.filter_names, strict=False):  # keys follow the configured set
+            self.bind(key, f"select_filter('{name}')", description=label(name))
         s = gateway.s
         self.tolerances = [("alignment", s.calibration.alignment_tol_deg), ("bends", s.calibration.bends_tol_deg)]
         self.bins_total = int(round(360.0 / s.calibration.bin_deg))
@@ -212,7 +214,7 @@ class VorcalApp(App[None]):
 
     def action_select_filter(self, name: str) -> None:
         if name not in self.filter_names:
-            self.notify(f"the {name}-state filter is not running (started: {', '.join(self.filter_names)})",
+            self.notify(f"the {label(name)} filter is not running (started: {', '.join(self.filter_names)})",
                         severity="warning")
             return
         self.selected = name

@@ -18,6 +18,7 @@ from textual.screen import ModalScreen
 from textual.widgets import DataTable, Static
 from textual_plotext import PlotextPlot
 
+from vorcal_link.filters import label as filter_label
 from vorcal_link.gateway import Snapshot
 from vorcal_link.link import LinkStats
 from vorcal_link.pipeline import FilterStatus
@@ -71,7 +72,7 @@ class ProfilePlot(SafePlot):
              tolerances: Sequence[tuple[str, float]], truth: tuple[np.ndarray, np.ndarray] | None) -> None:
         plt = self.plt
         plt.clear_data()
-        plt.title(f"Station error by bearing, {filter_name}-state filter")
+        plt.title(f"Station error by bearing, {filter_label(filter_name)} filter")
         self.border_subtitle = self.LEGEND.format(
             truth=f"[green]{self.TRUTH_MARK} true station[/]  " if truth is not None else "")
         plt.xlabel("bearing from station (deg true)")
@@ -171,7 +172,7 @@ class FilterTable(DataTable):
     @staticmethod
     def _cells(name: str, st: FilterStatus | None, snap: Snapshot, selected: str) -> dict[str, str | Text]:
         mark = "▶ " if name == selected else "  "
-        cells: dict[str, str | Text] = {"filter": f"{mark}{name}-state",
+        cells: dict[str, str | Text] = {"filter": f"{mark}{filter_label(name)}",
                                         "mean_true": fmt(snap.mean_abs_true_error_deg.get(name), ".3f"),
                                         "max_true": fmt(snap.max_abs_true_error_deg.get(name), ".3f")}
         if st is None:
@@ -232,7 +233,7 @@ class SortiePanel(Static):
             ("circuits ", "dim"), f"{snap.circuits:.2f} of {planned_circuits:g}\n",
             ("bearing  ", "dim"), f"{fmt(snap.bearing_deg, '.1f')}°   ", ("range ", "dim"), rng, "\n",
             ("elapsed  ", "dim"), clock(snap.elapsed_s), ("   msgs ", "dim"), f"{snap.messages:,}\n",
-            ("bins     ", "dim"), f"{filled} of {bins_total} ({selected}-state)\n",
+            ("bins     ", "dim"), f"{filled} of {bins_total} ({filter_label(selected)})\n",
         )
         if snap.paused:
             t.append("PAUSED: press p to resume\n", style="bold yellow")
@@ -264,7 +265,7 @@ HELP = """\
 [b]vorcal dashboard[/b]: the VOR error profile fills in bin by bin as the
 aircraft circles. The gateway runs the filters; this screen shows them.
 
- [b]1 2 3[/b]  show the 20-, 12- or 10-state filter
+ [b]1-6[/b]    show the 1st to 6th filter running (20, 12, 10 by default)
  [b]p[/b]      pause / resume (incoming messages wait until you resume)
  [b]s[/b]      save a calibration report now (timestamped directory)
  [b]r[/b]      start / stop recording to a timestamped MCAP file
