@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     _, window = reduction.ranking_window(iv)
     checks = {n: _plot_and_check(s, traj, iv, ref, r, args.plot, out / f"reduce_{n}.png", window)
               for n, r in results.items()}
-    doc = _document(s, window, ref, results, checks, timings, args.target_pct)
+    doc = _document(s, window, ref, results, checks, timings, args.target_pct, args.top)
     report.write_json(out / "reduce.json", doc)
     if args.json:
         print(report.dumps(doc))
@@ -115,6 +115,10 @@ def run(args: argparse.Namespace) -> int:
         note = (f"vorcal reduce: {pick.n} states, true sigma_cal {pick.true_max:.3f} deg max over {window} "
                 f"(20-state {ref.true_max:.3f}), claimed/true at least {pick.min_claimed_over_true:.2f}")
         _save(target_file, args.save, pick, note, args.force, args.overrides, args.scenario)
+        if not pick.consistent:
+            common.status(f"reduce: warning: [filters.{args.save}] claims less than it achieves (claimed/true "
+                          f"{pick.min_claimed_over_true:.2f} at {pick.worst_circuits:.2f} circuits); --tune or "
+                          "--treatments consider give a consistent pick")
         common.status(f"reduce: saved [filters.{args.save}] ({pick.treatment}, keeps {' '.join(pick.keep) or '-'}) "
                       f"to {target_file}; run it with --scenario {target_file} --filters 20,{args.save}")
     return 0
@@ -193,8 +197,8 @@ def _describe(c: reduction.Candidate) -> str:
     return f"{c.treatment}{scale}: {' '.join(c.keep) or '(INS only)'}"
 
 
-def _row(c: reduction.Candidate, ref: reduction.Candidate) -> dict[str, Any]:
-    return {"states": c.n, "keep": list(c.keep), "treatment": c.treatment, "noise_scale": c.noise_scale,
+def _row(c: reduction.Candidate, ref: reduction.Candidate, rank: int | None = None) -> dict[str, Any]:
+    return {"rank": rank, "states": c.n, "keep": list(c.keep), "treatment": c.treatment, "noise_scale": c.noise_scale,
             "true_max_deg": c.true_max, "true_rms_deg": c.true_rms, "true_end_deg": float(c.true_post[-1]),
             "claimed_max_deg": c.claimed_max, "claimed_rms_deg": c.claimed_rms,
             "min_claimed_over_true": c.min_claimed_over_true, "worst_at_circuits": c.worst_circuits,
@@ -202,7 +206,8 @@ def _row(c: reduction.Candidate, ref: reduction.Candidate) -> dict[str, Any]:
             "vs_20_pct": 100 * (c.true_max / ref.true_max - 1)}
 
 
-def _document(s, window: str, ref, results: dict, checks: dict, timings: dict, target: float) -> dict[str, Any]:
+def _document(s, window: str, ref, results: dict, checks: dict, timings: dict, target: float,
+              top: int) -> dict[str, Any]:
     doc: dict[str, Any] = {
         "scenario": s.to_dict(), "window": window, "target_pct": target,
         "ranking": f"true sigma_cal after each update, max over {window}, then RMS over the sortie",
@@ -213,9 +218,11 @@ def _document(s, window: str, ref, results: dict, checks: dict, timings: dict, t
         best = r["ranked"][0]
         doc["sizes"][str(n)] = {
             "how": r["how"], "evaluated": len(r["ranked"]),
-            "picks": [_row(c, ref) for c in r["ranked"]],
-            "tuned": [_row(c, ref) for c in r["tuned"]],
-            "best": _row(best, ref), "within_target": bool(100 * (best.true_max / ref.true_max - 1) <= target),
+            "picks": [_row(c, ref, i + 1) for i, c in enumerate(r["ranked"][:top])],
+            "best_by_treatment": {tr: _row(c, ref, i + 1) for tr in r["how"]
+                                  for i, c in [next((i, c) for i, c in enumerate(r["ranked"]) if c.treatment == tr)]},
+            "tuned": [_row(c, ref, i + 1) for i, c in enumerate(r["tuned"])],
+            "best": _row(best, ref, 1), "within_target": bool(100 * (best.true_max / ref.true_max - 1) <= target),
             "drop_one_cost_pct": r["drop_one"], "check_max_rel_diff": checks[n],
         }
     return doc
@@ -232,10 +239,13 @@ def _format(doc: dict[str, Any], top: int) -> str:
     for n, r in doc["sizes"].items():
         lines += ["", f"{label(n)} filters ({r['evaluated']} evaluated), by true sigma_cal (deg):"]
         rows = r["picks"][:top]
-        lines.append(report.text_table(header, [_cells(i + 1, c) for i, c in enumerate(rows)]))
+        lines.append(report.text_table(header, [_cells(c) for c in rows]))
+        if len(r["best_by_treatment"]) > 1:
+            lines += ["", f"{label(n)}, the best of each treatment:"]
+            lines.append(report.text_table(header, [_cells(c) for c in r["best_by_treatment"].values()]))
         if r["tuned"]:
             lines += ["", f"{label(n)}, noise scale tuned so that claimed >= true at every update:"]
-            lines.append(report.text_table(header, [_cells(i + 1, c) for i, c in enumerate(r["tuned"])]))
+            lines.append(report.text_table(header, [_cells(c) for c in r["tuned"]]))
         best = r["best"]
         verdict = "within" if r["within_target"] else "NOT within"
         lines.append(f"best {label(n)}: {best['vs_20_pct']:+.1f} % against the 20-state filter's true sigma over "
@@ -251,9 +261,9 @@ def _format(doc: dict[str, Any], top: int) -> str:
     return "\n".join(lines)
 
 
-def _cells(rank: int, c: dict[str, Any]) -> list[Any]:
+def _cells(c: dict[str, Any]) -> list[Any]:
     scale = f" x{c['noise_scale']:.3g}" if c["treatment"] == "noise" and c["noise_scale"] != 1.0 else ""
-    return [rank, c["treatment"] + scale, " ".join(c["keep"]) or "-", c["true_max_deg"], c["true_rms_deg"],
+    return [c["rank"], c["treatment"] + scale, " ".join(c["keep"]) or "-", c["true_max_deg"], c["true_rms_deg"],
             c["true_end_deg"], c["claimed_max_deg"], c["claimed_rms_deg"], f"{c['vs_20_pct']:+.1f} %",
             f"{c['min_claimed_over_true']:.3f}"
             + ("" if c["consistent"] else f" at {c['worst_at_circuits']:.2f} circ.")]
