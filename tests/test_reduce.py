@@ -146,6 +146,17 @@ def test_command_table_json_png_and_save(tmp_path, capsys):
     assert list(json.loads(capsys.readouterr().out)["filters"]) == ["20", "best8"]
 
 
+def test_rank_by_orders_the_picks_and_the_comparison(tmp_path, capsys):
+    for rank_by, column in (("rms", "true_rms_deg"), ("end", "true_end_deg")):
+        assert cli.main(["reduce", "--set", "orbit.circuits=0.4", "--states", "8", "--treatments", "drop,noise",
+                         "--plot", "0", "--top", "26", "--rank-by", rank_by, "--json", "--out", str(tmp_path)]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        picks = doc["sizes"]["8"]["picks"]
+        assert len(picks) == 26 and [p[column] for p in picks] == sorted(p[column] for p in picks)
+        best, ref = picks[0], doc["reference"]
+        assert best["vs_20_pct"] == pytest.approx(100 * (best[column] / ref[column] - 1), rel=1e-9)
+
+
 def test_save_to_a_new_file_carries_the_overrides(tmp_path, capsys):
     target = tmp_path / "new.toml"
     assert cli.main(["reduce", "--set", "orbit.circuits=0.4", "--set", "sensors.range_sigma_m=8", "--states", "8",

@@ -301,6 +301,15 @@ def rank_key(c: Candidate) -> tuple[float, float]:
     return (c.true_max, c.true_rms)
 
 
+RANKINGS: dict[str, Callable[[Candidate], tuple[float, float]]] = {
+    "max": rank_key,
+    "rms": lambda c: (c.true_rms, c.true_max),
+    "end": lambda c: (float(c.true_post[-1]), c.true_rms),
+}
+"""Orders a search can rank by: the max over the window (the default), the RMS over the
+sortie, the value after the last update."""
+
+
 # ---------------------------------------------------------------------------- search
 
 
@@ -312,11 +321,12 @@ def _masks(combos: list[tuple[int, ...]], J: int) -> np.ndarray:
 
 
 def search(iv: Intervals, n_states: int, treatment: str, exhaustive_limit: int = EXHAUSTIVE_LIMIT,
-           progress: Progress | None = None) -> tuple[list[Candidate], str]:
+           progress: Progress | None = None, key: Callable[[Candidate], tuple[float, float]] = rank_key,
+           ) -> tuple[list[Candidate], str]:
     """Every evaluated candidate with ``n_states`` states, best first, and how they were found:
     all subsets if there are at most ``exhaustive_limit``, else greedy elimination from the full
     set (drop the state that costs least, one at a time) followed by single swaps of a kept and a
-    dropped state while one improves."""
+    dropped state while one improves. ``key`` orders them (one of :data:`RANKINGS`)."""
     J = len(markov_states())
     m = n_states - len(INS)
     if not 0 <= m <= J:
@@ -342,19 +352,19 @@ def search(iv: Intervals, n_states: int, treatment: str, exhaustive_limit: int =
         while len(current) > m:
             run([tuple(x for x in current if x != d) for d in current],
                 f"{n_states} states, {treatment}: greedy elimination, {len(current) - 1} kept")
-            current = min((tuple(x for x in current if x != d) for d in current), key=lambda c: rank_key(seen[c]))
+            current = min((tuple(x for x in current if x != d) for d in current), key=lambda c: key(seen[c]))
         swaps = 0
         while True:
             out = [d for d in range(J) if d not in current]
             trial = [tuple(sorted((set(current) - {k}) | {d})) for k in current for d in out]
             run(trial, f"{n_states} states, {treatment}: swaps (round {swaps + 1})")
-            best = min(trial, key=lambda c: rank_key(seen[c]), default=current)
-            if not trial or rank_key(seen[best]) >= rank_key(seen[current]):
+            best = min(trial, key=lambda c: key(seen[c]), default=current)
+            if not trial or key(seen[best]) >= key(seen[current]):
                 break
             current, swaps = best, swaps + 1
         seen = {c: v for c, v in seen.items() if len(c) == m}  # not the larger sets on the way down
         how = f"greedy elimination and {swaps} swap(s) ({len(seen)} of {total} subsets evaluated)"
-    return sorted(seen.values(), key=rank_key), how
+    return sorted(seen.values(), key=key), how
 
 
 def tune_noise(iv: Intervals, picks: list[Candidate], lo: float = 0.1, hi: float = 100.0,

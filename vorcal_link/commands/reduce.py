@@ -27,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="filter sizes to search, 7 (INS only) to 20 (default 10,12)")
     p.add_argument("--treatments", default=",".join(TREATMENTS), metavar="T[,T...]",
                    help="what the filter does with the states it drops: noise, consider, drop (default all three)")
+    p.add_argument("--rank-by", choices=tuple(reduction.RANKINGS), default="max",
+                   help="true sigma_cal after the updates: max over circuit 2 (default), RMS over the sortie, "
+                        "or at the end")
     p.add_argument("--top", type=int, default=5, metavar="K", help="picks listed per size (default 5)")
     p.add_argument("--tune", action="store_true",
                    help="also tune the added-noise scale of the best noise picks so that they claim at least "
@@ -99,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     _, window = reduction.ranking_window(iv)
     checks = {n: _plot_and_check(s, traj, iv, ref, r, args.plot, out / f"reduce_{n}.png", window)
               for n, r in results.items()}
-    doc = _document(s, window, ref, results, checks, timings, args.target_pct, args.top)
+    doc = _document(s, window, ref, results, checks, timings, args.target_pct, args.top, args.rank_by)
     report.write_json(out / "reduce.json", doc)
     if args.json:
         print(report.dumps(doc))
@@ -111,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
                   + ", ".join(f"{n}-state search {timings[f'search_{n}_s']:.1f} s" for n in sizes)
                   + f"; wrote {out}/reduce.json and reduce_N.png")
     if target_file is not None:
-        pick = _save_pick(results[sizes[0]], args.tune)
+        pick = _save_pick(results[sizes[0]], args.tune, reduction.RANKINGS[args.rank_by])
         note = (f"vorcal reduce: {pick.n} states, true sigma_cal {pick.true_max:.3f} deg max over {window} "
                 f"(20-state {ref.true_max:.3f}), claimed/true at least {pick.min_claimed_over_true:.2f}")
         _save(target_file, args.save, pick, note, args.force, args.overrides, args.scenario)
@@ -125,37 +128,38 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _search_size(iv, n: int, treatments: list[str], args, tick, steps: int) -> dict[str, Any]:
+    key = reduction.RANKINGS[args.rank_by]
     ranked, how = [], {}
     for j, t in enumerate(treatments):
         found, how[t] = reduction.search(iv, n, t, args.exhaustive_limit,
-                                         lambda f, w, j=j: tick(j + f, w))
+                                         lambda f, w, j=j: tick(j + f, w), key)
         ranked += found
-    ranked.sort(key=reduction.rank_key)
+    ranked.sort(key=key)
     tuned = []
     if args.tune and "noise" in treatments:
         tuned = reduction.tune_noise(iv, [c for c in ranked if c.treatment == "noise"][:args.top])
-    return {"ranked": ranked, "how": how, "tuned": sorted(tuned, key=reduction.rank_key),
-            "drop_one": _drop_one(iv, treatments)}
+    return {"ranked": ranked, "how": how, "tuned": sorted(tuned, key=key),
+            "drop_one": _drop_one(iv, treatments, key)}
 
 
-def _drop_one(iv, treatments: list[str]) -> dict[str, dict[str, float]]:
-    """True sigma over the window of the 20-state filter less one Markov state: what each costs."""
+def _drop_one(iv, treatments: list[str], key) -> dict[str, dict[str, float]]:
+    """The ranking's true sigma of the 20-state filter less one Markov state: what each costs."""
     names = reduction.markov_states()
     masks = ~np.eye(len(names), dtype=bool)
     full = np.ones((1, len(names)), bool)
-    base = reduction.candidates(iv, full, "noise", reduction.evaluate(iv, full, "noise"))[0].true_max
+    base = key(reduction.candidates(iv, full, "noise", reduction.evaluate(iv, full, "noise"))[0])[0]
     out = {}
     for t in treatments:
         got = reduction.candidates(iv, masks, t, reduction.evaluate(iv, masks, t))
-        out[t] = {nm: 100 * (c.true_max / base - 1) for nm, c in zip(names, got, strict=True)}
+        out[t] = {nm: 100 * (key(c)[0] / base - 1) for nm, c in zip(names, got, strict=True)}
     return out
 
 
-def _save_pick(r: dict[str, Any], tuned: bool) -> reduction.Candidate:
+def _save_pick(r: dict[str, Any], tuned: bool, key) -> reduction.Candidate:
     if tuned:
         consistent = [c for c in r["tuned"] + r["ranked"] if c.consistent]
         if consistent:
-            return min(consistent, key=reduction.rank_key)
+            return min(consistent, key=key)
     return r["ranked"][0]
 
 
@@ -197,32 +201,37 @@ def _describe(c: reduction.Candidate) -> str:
     return f"{c.treatment}{scale}: {' '.join(c.keep) or '(INS only)'}"
 
 
-def _row(c: reduction.Candidate, ref: reduction.Candidate, rank: int | None = None) -> dict[str, Any]:
+def _row(c: reduction.Candidate, ref: reduction.Candidate, rank: int | None = None,
+         key=reduction.rank_key) -> dict[str, Any]:
     return {"rank": rank, "states": c.n, "keep": list(c.keep), "treatment": c.treatment, "noise_scale": c.noise_scale,
             "true_max_deg": c.true_max, "true_rms_deg": c.true_rms, "true_end_deg": float(c.true_post[-1]),
             "claimed_max_deg": c.claimed_max, "claimed_rms_deg": c.claimed_rms,
             "min_claimed_over_true": c.min_claimed_over_true, "worst_at_circuits": c.worst_circuits,
             "consistent": c.consistent,
-            "vs_20_pct": 100 * (c.true_max / ref.true_max - 1)}
+            "vs_20_pct": 100 * (key(c)[0] / key(ref)[0] - 1)}
 
 
 def _document(s, window: str, ref, results: dict, checks: dict, timings: dict, target: float,
-              top: int) -> dict[str, Any]:
+              top: int, rank_by: str) -> dict[str, Any]:
+    key = reduction.RANKINGS[rank_by]
+    compared = {"max": f"max over {window}", "rms": "RMS over the sortie", "end": "after the last update"}[rank_by]
+    order = {"max": f"max over {window}, then RMS over the sortie", "rms": f"RMS over the sortie, then max over "
+             f"{window}", "end": "after the last update, then RMS over the sortie"}[rank_by]
     doc: dict[str, Any] = {
-        "scenario": s.to_dict(), "window": window, "target_pct": target,
-        "ranking": f"true sigma_cal after each update, max over {window}, then RMS over the sortie",
-        "reference": _row(ref, ref), "sizes": {}, "timings": timings,
+        "scenario": s.to_dict(), "window": window, "target_pct": target, "rank_by": rank_by,
+        "ranking": f"true sigma_cal after each update, {order}",
+        "reference": _row(ref, ref), "sizes": {}, "timings": timings, "compared": compared,
         "models": {"filter": s.filter.model, "truth": s.truth.model},
     }
     for n, r in results.items():
         best = r["ranked"][0]
         doc["sizes"][str(n)] = {
             "how": r["how"], "evaluated": len(r["ranked"]),
-            "picks": [_row(c, ref, i + 1) for i, c in enumerate(r["ranked"][:top])],
-            "best_by_treatment": {tr: _row(c, ref, i + 1) for tr in r["how"]
+            "picks": [_row(c, ref, i + 1, key) for i, c in enumerate(r["ranked"][:top])],
+            "best_by_treatment": {tr: _row(c, ref, i + 1, key) for tr in r["how"]
                                   for i, c in [next((i, c) for i, c in enumerate(r["ranked"]) if c.treatment == tr)]},
-            "tuned": [_row(c, ref, i + 1) for i, c in enumerate(r["tuned"])],
-            "best": _row(best, ref, 1), "within_target": bool(100 * (best.true_max / ref.true_max - 1) <= target),
+            "tuned": [_row(c, ref, i + 1, key) for i, c in enumerate(r["tuned"])],
+            "best": _row(best, ref, 1, key), "within_target": bool(100 * (key(best)[0] / key(ref)[0] - 1) <= target),
             "drop_one_cost_pct": r["drop_one"], "check_max_rel_diff": checks[n],
         }
     return doc
@@ -235,9 +244,10 @@ def _format(doc: dict[str, Any], top: int) -> str:
              f"(claimed {ref['claimed_max_deg']:.3f} / {ref['claimed_rms_deg']:.3f}; claimed/true at least "
              f"{ref['min_claimed_over_true']:.3f})"]
     header = ["rank", "treatment", "keeps besides the 7 INS errors", f"true max {doc['window']}", "true RMS",
-              "true end", "claimed max", "claimed RMS", "vs 20-state", "claimed/true min (where < 1)"]
+              "true end", "claimed max", "claimed RMS", f"vs 20-state ({doc['rank_by']})",
+              "claimed/true min (where < 1)"]
     for n, r in doc["sizes"].items():
-        lines += ["", f"{label(n)} filters ({r['evaluated']} evaluated), by true sigma_cal (deg):"]
+        lines += ["", f"{label(n)} filters ({r['evaluated']} evaluated), by {doc['ranking']} (deg):"]
         rows = r["picks"][:top]
         lines.append(report.text_table(header, [_cells(c) for c in rows]))
         if len(r["best_by_treatment"]) > 1:
@@ -248,8 +258,8 @@ def _format(doc: dict[str, Any], top: int) -> str:
             lines.append(report.text_table(header, [_cells(c) for c in r["tuned"]]))
         best = r["best"]
         verdict = "within" if r["within_target"] else "NOT within"
-        lines.append(f"best {label(n)}: {best['vs_20_pct']:+.1f} % against the 20-state filter's true sigma over "
-                     f"{doc['window']}: {verdict} the {doc['target_pct']:g} % target")
+        lines.append(f"best {label(n)}: {best['vs_20_pct']:+.1f} % against the 20-state filter's true sigma "
+                     f"({doc['compared']}): {verdict} the {doc['target_pct']:g} % target")
         if best["vs_20_pct"] < 0 and doc["models"]["filter"] != doc["models"]["truth"]:
             lines.append(f"  (below the 20-state filter: its own model is filter.model = {doc['models']['filter']}, "
                          f"the truth's truth.model = {doc['models']['truth']}, so it is not the optimum here)")
@@ -265,7 +275,7 @@ def _cells(c: dict[str, Any]) -> list[Any]:
     scale = f" x{c['noise_scale']:.3g}" if c["treatment"] == "noise" and c["noise_scale"] != 1.0 else ""
     return [c["rank"], c["treatment"] + scale, " ".join(c["keep"]) or "-", c["true_max_deg"], c["true_rms_deg"],
             c["true_end_deg"], c["claimed_max_deg"], c["claimed_rms_deg"], f"{c['vs_20_pct']:+.1f} %",
-            f"{c['min_claimed_over_true']:.3f}"
+            f"{c['min_claimed_over_true']:.{3 if c['min_claimed_over_true'] < 0.9995 else 5}f}"
             + ("" if c["consistent"] else f" at {c['worst_at_circuits']:.2f} circ.")]
 
 
