@@ -29,6 +29,7 @@ COMMANDS = {
     "tui": "tui",
     "process": "process",
     "reduce": "reduce",
+    "dialect": "dialect",
 }
 
 # Each module's HELP, so that `vorcal --help` lists the commands without importing them (and
@@ -43,6 +44,7 @@ SUMMARIES = {
     "tui": "terminal dashboard: live VOR error profile, filters side by side, link health (live link or log)",
     "process": "post-process a .tlog or .mcap sortie into a calibration report",
     "reduce": "find the best N-state reduced filter: subsets of the Markov states ranked by true sigma_cal",
+    "dialect": "the vorcal MAVLink dialect: show where it is, or install it for mavlogdump, mavloss and MAVProxy",
 }
 
 ALL = "*"
