@@ -148,7 +148,7 @@ def test_help_screen_fits_80x24(sortie_tlog: Path, tmp_path: Path) -> None:
             box = app.screen.query_one(VerticalScroll)
             assert box.max_scroll_y == 0 and box.max_scroll_x == 0, (box.size, box.virtual_size)
             text = app.export_text()
-            for needle in ("vorcal dashboard", "1 2 3", "true station", "closes this help"):
+            for needle in ("vorcal dashboard", "pause / resume", "true station", "closes this help"):
                 assert needle in text, needle
             # no line of the help text was wrapped: each appears whole on the screen
             for line in app.screen.text.splitlines():

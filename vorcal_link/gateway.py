@@ -35,7 +35,14 @@ STATUS_SCHEMA = {"type": "object", "properties": {
 POINT_SCHEMA = {"type": "object", "properties": {
     "t": {"type": "number"}, "filter": {"type": "string"}, "bearing_deg": {"type": "number"},
     "error_deg": {"type": "number"}, "sigma_deg": {"type": "number"}, "bin": {"type": "integer"},
-    "count": {"type": "integer"}}}
+    "count": {"type": "integer"}, "validity": {"type": "string"},
+    "low_deg": {"type": "number"}, "high_deg": {"type": "number"}}}  # error -/+ sigma: a plotter's band
+LINK_SCHEMA = {"type": "object", "properties": {
+    "connected": {"type": "boolean"}, "heartbeat_age_s": {"type": ["number", "null"]},
+    "loss_percent": {"type": "number"}, "packets_received": {"type": "integer"},
+    "packets_lost": {"type": "integer"}, "accepted": {"type": "integer"}, "rejected": {"type": "integer"},
+    "reconnects": {"type": "integer"}}}
+LINK_RECORD_PERIOD_S = 1.0
 NOTICE_SCHEMA = {"type": "object", "properties": {
     "t": {"type": "number"}, "level": {"type": "string"}, "text": {"type": "string"}}}
 STATE_SCHEMA = {"type": "object", "properties": {
@@ -182,11 +189,15 @@ class Gateway:
     def _run_socket(self) -> None:
         conn = link.open_mavlink(self.url, signing=self.signing)
         self._receiver = link.MavlinkReceiver(conn)
+        next_link_record = 0.0
         while not self._stop.is_set():
             with self._rx_lock:
                 batch = self._receiver.poll(0.1)
             if batch or (self._held and not self._pause.is_set()):
                 self._handle(batch)
+            if self._recorder is not None and time.monotonic() >= next_link_record:
+                next_link_record = time.monotonic() + LINK_RECORD_PERIOD_S
+                self._record_link()
             if self._receiver.eof:
                 break
 
@@ -276,13 +287,29 @@ class Gateway:
                 self._recorder.write_json(f"/vorcal/filter/{ev['filter']}/state", state, t, "vorcal.FilterState",
                                           STATE_SCHEMA)
             elif kind == "profile_point":
-                self._recorder.write_json(f"/vorcal/profile/{ev['filter']}", ev, t, "vorcal.ProfilePoint", POINT_SCHEMA)
+                band = {"low_deg": ev["error_deg"] - ev["sigma_deg"], "high_deg": ev["error_deg"] + ev["sigma_deg"]}
+                self._recorder.write_json(f"/vorcal/profile/{ev['filter']}", {**ev, **band}, t, "vorcal.ProfilePoint",
+                                          POINT_SCHEMA)
             else:
                 self._recorder.write_json("/vorcal/notice", ev, t, "vorcal.Notice", NOTICE_SCHEMA)
         if self._forward is not None:
             self._forward_event(ev)
         if kind == "profile_point" and self.pipeline.corrected_ne is not None and ev["filter"] == self._first():
             self._track.append(self.pipeline.corrected_ne)
+
+    def _record_link(self) -> None:
+        """Link health once a second on /vorcal/link, for plotting beside the filters."""
+        with self._rx_lock:
+            if self._receiver is None:
+                return
+            st = self._receiver.stats()
+        doc = {"connected": st.connected, "heartbeat_age_s": st.heartbeat_age_s,
+               "loss_percent": 100.0 * st.loss_fraction, "packets_received": st.packets_received,
+               "packets_lost": st.packets_lost, "accepted": st.accepted, "rejected": sum(st.rejects.values()),
+               "reconnects": st.reconnects}
+        with self._lock:  # stop_recording may close the recorder meanwhile
+            if self._recorder is not None:
+                self._recorder.write_json("/vorcal/link", doc, time.time(), "vorcal.LinkHealth", LINK_SCHEMA)
 
     def _first(self) -> str:
         return next(iter(self.pipeline.tracks))
