@@ -83,8 +83,6 @@ class ErrorStateFilter:
         self._P0_ins = P0[:7, :7].copy()
         self._Phi = np.eye(self.n)
         self._Q = np.zeros((self.n, self.n))
-        self._mark_Phi = np.eye(self.n)  # transition since the last mark(), for smoothing
-        self._mark_Q = np.zeros((self.n, self.n))
 
     @property
     def name(self) -> str:
@@ -109,14 +107,6 @@ class ErrorStateFilter:
         """Compose a precomputed step into the pending transition."""
         self._Phi = Phi @ self._Phi
         self._Q = Phi @ self._Q @ Phi.T + Qd
-        self._mark_Phi = Phi @ self._mark_Phi
-        self._mark_Q = Phi @ self._mark_Q @ Phi.T + Qd
-
-    def mark(self) -> tuple[np.ndarray, np.ndarray]:
-        """Transition (Phi, Qd) since the previous mark; a smoother needs one per stored step."""
-        out = self._mark_Phi, self._mark_Q
-        self._mark_Phi, self._mark_Q = np.eye(self.n), np.zeros((self.n, self.n))
-        return out
 
     def flush(self) -> None:
         """Apply the pending transition to every run."""

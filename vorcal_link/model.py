@@ -169,7 +169,7 @@ def system_matrix(lat, v_n, v_e, f_n, f_e, s: Scenario, model: str = "paper") ->
 MAX_VAN_LOAN_S = 60.0
 
 
-def discretize(A: np.ndarray, Q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def discretize(A: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Transition matrix Phi and discrete process noise Qd over ``dt`` by Van Loan's method.
 
     expm([[-A, Q], [0, A^T]] dt) = [[., Phi^-1 Qd], [0, Phi^T]], so Phi and Qd come from one
@@ -177,7 +177,10 @@ def discretize(A: np.ndarray, Q: np.ndarray, dt: float) -> tuple[np.ndarray, np.
     (Pade 13) is used: on these 40x40 matrices it is several times cheaper than summing the
     power series (a dozen terms plus a convergence test per term), and it takes a stack.
     """
-    if dt > MAX_VAN_LOAN_S:
+    dt_arr = np.asarray(dt, float)  # a scalar, or one step length per matrix of A
+    if dt_arr.ndim and (dt_arr > MAX_VAN_LOAN_S).any():
+        raise ValueError(f"steps longer than {MAX_VAN_LOAN_S:g} s are discretised one at a time")
+    if dt_arr.ndim == 0 and dt > MAX_VAN_LOAN_S:
         # the -A block grows like exp(dt / T) for the 5 s baro state: halve the step until it is
         # short, then double back up, Phi(2h) = Phi(h)^2, Qd(2h) = Phi(h) Qd(h) Phi(h)^T + Qd(h)
         k = int(np.ceil(np.log2(dt / MAX_VAN_LOAN_S)))
@@ -192,7 +195,7 @@ def discretize(A: np.ndarray, Q: np.ndarray, dt: float) -> tuple[np.ndarray, np.
     M[..., :n, :n] = -A
     M[..., :n, n:] = Q
     M[..., n:, n:] = np.swapaxes(A, -1, -2)
-    M *= dt
+    M *= dt_arr[..., None, None]
     E = scipy.linalg.expm(M)
     Phi = np.swapaxes(E[..., n:, n:], -1, -2)
     Qd = Phi @ E[..., :n, n:]

@@ -35,6 +35,7 @@ from .analysis import cal_sigma_deg
 from .config import Scenario
 from .estimator import REACQUIRE_AFTER, ErrorStateFilter, system_matrix_for
 from .filters import DESIGNS, FilterDesign
+from .smoother import History, Rows
 
 INS_WINDOW_S = 120.0
 PAIR_WAIT_S = 1.0
@@ -195,15 +196,6 @@ class Notice:
 
 
 @dataclass
-class VorSample:
-    t: float
-    radial_deg: float
-    lat: float
-    lon: float
-    alt: float
-
-
-@dataclass
 class Track:
     """Per-filter state the pipeline keeps: the profile and, offline, the history to smooth."""
 
@@ -211,7 +203,7 @@ class Track:
     profile: calibration.Profile
     status: FilterStatus | None = None
     nis_window: deque = field(default_factory=lambda: deque(maxlen=10))
-    history: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
+    history: History | None = None  # offline only: what the smoother needs, compactly
     true_profile_errors: list[float] = field(default_factory=list)
     truth_residual: calibration.Profile | None = None  # binned (error - true station error), in simulation
     diverged_noted: bool = False
@@ -232,11 +224,14 @@ class Pipeline:
                                      truth_residual=calibration.Profile(s.calibration.bin_deg))
                        for d in (designs or list(DESIGNS.values()))}
         self.keep_history = keep_history
+        if keep_history:
+            for tr in self.tracks.values():
+                tr.history = History(s, tr.filt.design)
         self.truth_profile = truth_profile  # callable(bearing_rad) -> deg, known only in simulation
         self.t_filter: float | None = None
         self.pending: dict[int, dict[str, Any]] = {}
         self.vor_queue: deque[tuple[float, float]] = deque()
-        self.vor_samples: list[VorSample] = []
+        self.vor_samples = Rows(5)  # offline: t, radial (deg), INS lat, lon (rad), alt, per VOR sample
         self.events: list[dict] = []  # produced since the last feed returned
         self.notice_counts: dict[tuple[str, str], int] = {}  # (level, text) -> times, for reports
         self.truth: deque[tuple[float, float, float]] = deque(maxlen=600)
@@ -403,6 +398,8 @@ class Pipeline:
         A = system_matrix_for(self.s, lat, v_n, v_e, f_n, f_e)  # one A for every filter
         for tr in self.tracks.values():
             tr.filt.propagate_A(A, dt)
+            if tr.history is not None:
+                tr.history.add_segment(lat, v_n, v_e, f_n, f_e, dt)
         self.t_filter = t
         if self.keep_history and abs(t / self.s.filter.step_s - round(t / self.s.filter.step_s)) < 1e-9:
             self._record()
@@ -414,9 +411,8 @@ class Pipeline:
     @staticmethod
     def _record_one(tr: Track, t: float) -> None:
         f = tr.filt
-        Phi, Q = f.mark()
         f.flush()
-        tr.history.append((t, Phi, Q, f.x[0].copy(), f.P[0].copy()))
+        tr.history.add_state(t, f.x[0], f.P[0])
 
     def _process_measurement(self, t: float, p: dict[str, float]) -> None:
         lat, lon, alt, _, _ = self.ins.position_at(t)
@@ -499,7 +495,8 @@ class Pipeline:
         pos = np.array([self.ins.position_at(ti) for ti in t])
         lat, lon, alt = pos[:, 0], pos[:, 1], pos[:, 2]
         if self.keep_history:
-            self.vor_samples.extend(VorSample(*v) for v in zip(t, radial, lat, lon, alt, strict=True))
+            for row in zip(t, radial, lat, lon, alt, strict=True):
+                self.vor_samples.append(row)
         dt = np.maximum(t - self.t_filter, 0.0)
         tracks = list(self.tracks.values())
         x = np.concatenate([np.broadcast_to(tr.filt.full_state(), (len(t), model.N)) for tr in tracks])
@@ -594,23 +591,15 @@ class Pipeline:
     def smoothed_profiles(self) -> dict[str, dict[str, np.ndarray]]:
         """Fixed-interval (RTS) smoothing of each filter's history, then the profile again from
         the smoothed positions. Needs ``keep_history``."""
-        from filterpy.kalman import rts_smoother
-
         out = {}
+        v = self.vor_samples.all()
         for name, tr in self.tracks.items():
-            if len(tr.history) < 2:
+            if tr.history is None or len(tr.history) < 2:
                 out[name] = tr.profile.table()
                 continue
-            ts = np.array([h[0] for h in tr.history])
-            Fs = np.array([h[1] for h in tr.history])
-            Qs = np.array([h[2] for h in tr.history])
-            Xs = np.array([h[3] for h in tr.history])
-            Ps = np.array([h[4] for h in tr.history])
-            # filterpy's smoother reads F[k+1], Q[k+1] as the step from k to k+1
-            xs, Pss, _, _ = rts_smoother(Xs, Ps, Fs, Qs)
+            ts, xs, Pss = tr.history.smooth()
             prof = calibration.Profile(self.s.calibration.bin_deg)
-            if self.vor_samples:
-                v = np.array([(u.t, u.radial_deg, u.lat, u.lon, u.alt) for u in self.vor_samples])
+            if len(v):
                 k = np.maximum(np.searchsorted(ts, v[:, 0], side="right") - 1, 0)
                 x = np.zeros((len(k), model.N))
                 x[:, tr.filt.index] = xs[k]

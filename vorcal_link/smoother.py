@@ -1,0 +1,180 @@
+"""Fixed-interval (Rauch-Tung-Striebel) smoothing of a filter's history, stored compactly.
+
+The forward pass keeps, per recorded instant i, only what the backward pass cannot recompute:
+the time, the filtered estimate x_i and the upper triangle of P_i, plus the INS kinematics of
+each propagation segment that led to i (lat, v_n, v_e, f_n, f_e, dt: six numbers instead of
+two n x n matrices). The backward pass rebuilds each step's Phi, Qd with the filter's own
+process model, a chunk at a time, and runs
+
+    P-_{i+1} = Phi_{i+1} P_i Phi_{i+1}^T + Q_{i+1}
+    C_i = P_i Phi_{i+1}^T (P-_{i+1})^-1
+    xs_i = x_i + C_i (xs_{i+1} - Phi_{i+1} x_i)
+    Ps_i = P_i + C_i (Ps_{i+1} - P-_{i+1}) C_i^T
+
+from the last record back (the same recursion as filterpy's ``rts_smoother``, which a test
+checks it against). Memory: (n(n+1)/2 + n + 1) doubles per record, about 1.9 kB for 20 states,
+so an hour of 1 s steps costs about 7 MB per 20-state filter.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import model
+from .config import Scenario
+from .estimator import system_matrix_for
+from .filters import FilterDesign, ProcessConstants, process_constants, process_model
+
+CHUNK = 1024
+"""Rows per storage block, and steps per block of the backward pass (bounds its temporaries)."""
+
+
+class Rows:
+    """A growable 2-D float array kept in fixed blocks: appending never copies what is stored."""
+
+    def __init__(self, width: int, block: int = CHUNK):
+        self.width, self.block = width, block
+        self._blocks: list[np.ndarray] = []
+        self.n = 0
+
+    def append(self, row) -> None:
+        j = self.n % self.block
+        if j == 0:
+            self._blocks.append(np.empty((self.block, self.width)))
+        self._blocks[-1][j] = row
+        self.n += 1
+
+    def __len__(self) -> int:
+        return self.n
+
+    def get(self, lo: int, hi: int) -> np.ndarray:
+        """Rows lo..hi-1 as one array (a copy only of the blocks it spans)."""
+        if hi <= lo:
+            return np.empty((0, self.width))
+        b0, b1 = lo // self.block, (hi - 1) // self.block
+        parts = np.concatenate(self._blocks[b0:b1 + 1]) if b1 > b0 else self._blocks[b0]
+        return parts[lo - b0 * self.block:hi - b0 * self.block]
+
+    def all(self) -> np.ndarray:
+        return self.get(0, self.n)
+
+
+class History:
+    """What one filter needs kept for smoothing (see the module docstring)."""
+
+    def __init__(self, s: Scenario, design: FilterDesign):
+        self.s, self.design = s, design
+        self.process: ProcessConstants = process_constants(s, design)
+        self.n = len(self.process.keep)
+        self.triu = np.triu_indices(self.n)
+        self.t = Rows(1)
+        self.x = Rows(self.n)
+        self.P = Rows(len(self.triu[0]))
+        self.segments = Rows(7)  # record index it leads to, lat, v_n, v_e, f_n, f_e, dt
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def add_segment(self, lat: float, v_n: float, v_e: float, f_n: float, f_e: float, dt: float) -> None:
+        """A propagation over ``dt`` with these INS kinematics, towards the next record."""
+        self.segments.append((len(self.t), lat, v_n, v_e, f_n, f_e, dt))
+
+    def add_state(self, t: float, x: np.ndarray, P: np.ndarray) -> None:
+        self.t.append(t)
+        self.x.append(x)
+        self.P.append(P[self.triu])
+
+    def covariances(self, lo: int, hi: int) -> np.ndarray:
+        """P_lo .. P_hi-1 as full (k, n, n) matrices."""
+        tri = self.P.get(lo, hi)
+        P = np.zeros((len(tri), self.n, self.n))
+        P[:, self.triu[0], self.triu[1]] = tri
+        P[:, self.triu[1], self.triu[0]] = tri
+        return P
+
+    def steps(self, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
+        """Phi_j, Qd_j (k, n, n) for records j = lo .. hi-1: the transition from record j-1 to j,
+        rebuilt from the stored segments exactly as the forward pass built it."""
+        seg = self._segments_for(lo, hi)
+        k = hi - lo
+        Phi = np.broadcast_to(np.eye(self.n), (k, self.n, self.n)).copy()
+        Q = np.zeros((k, self.n, self.n))
+        if not len(seg):
+            return Phi, Q
+        P_seg, Q_seg = discretize_segments(self.s, self.design, seg[:, 1:], self.process)
+        j = seg[:, 0].astype(int) - lo
+        counts = np.bincount(j, minlength=k)
+        single = counts[j] == 1
+        Phi[j[single]], Q[j[single]] = P_seg[single], Q_seg[single]
+        for m in np.flatnonzero(~single):  # several segments to one record: compose in order
+            Phi[j[m]] = P_seg[m] @ Phi[j[m]]
+            Q[j[m]] = P_seg[m] @ Q[j[m]] @ P_seg[m].T + Q_seg[m]
+        return Phi, Q
+
+    def _segments_for(self, lo: int, hi: int) -> np.ndarray:
+        seg = self.segments.all()
+        if not len(seg):
+            return seg
+        a, b = np.searchsorted(seg[:, 0], [lo, hi], side="left")
+        return seg[a:b]
+
+    def smooth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """RTS over the whole history: times (K,), smoothed x (K, n) and the smoothed covariance
+        of the first four states, position and velocity errors (K, 4, 4)."""
+        K = len(self)
+        t = self.t.all()[:, 0].copy()
+        xs = np.empty((K, self.n))
+        Ps4 = np.empty((K, 4, 4))
+        if K == 0:
+            return t, xs, Ps4
+        xs[K - 1] = self.x.get(K - 1, K)[0]
+        Ps_next = self.covariances(K - 1, K)[0]
+        Ps4[K - 1] = Ps_next[:4, :4]
+        hi = K - 1  # records lo..hi-1 are smoothed from record hi
+        while hi > 0:
+            lo = max(0, hi - CHUNK)
+            Phi, Q = self.steps(lo + 1, hi + 1)  # Phi[m] takes record lo+m to lo+m+1
+            P = self.covariances(lo, hi)
+            x = self.x.get(lo, hi)
+            PhiP = Phi @ P
+            P_pred = PhiP @ np.swapaxes(Phi, -1, -2) + Q
+            C = gains(P_pred, PhiP)
+            x_pred = np.einsum("kij,kj->ki", Phi, x)
+            x_next = xs[hi]
+            for m in range(hi - lo - 1, -1, -1):
+                i = lo + m
+                x_next = x[m] + C[m] @ (x_next - x_pred[m])
+                Ps_next = P[m] + C[m] @ (Ps_next - P_pred[m]) @ C[m].T
+                xs[i] = x_next
+                Ps4[i] = Ps_next[:4, :4]
+            hi = lo
+        return t, xs, Ps4
+
+
+def gains(P_pred: np.ndarray, PhiP: np.ndarray) -> np.ndarray:
+    """C = P Phi^T (P-)^-1 = ((P-)^-1 Phi P)^T, both covariances symmetric.
+
+    The states span 3 km to 1e-8 rad/s, so P- has a condition number near 1e23 and a plain
+    inverse (or LU solve) of it loses most digits. Solving with the correlation matrix
+    W P- W, W = diag(P-)^-1/2, instead is exact algebra and well conditioned.
+    """
+    w = 1.0 / np.sqrt(np.diagonal(P_pred, axis1=-2, axis2=-1))
+    corr = w[..., :, None] * P_pred * w[..., None, :]
+    return np.swapaxes(w[..., :, None] * np.linalg.solve(corr, w[..., :, None] * PhiP), -1, -2)
+
+
+def discretize_segments(s: Scenario, design: FilterDesign, kin: np.ndarray,
+                        const: ProcessConstants | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Phi, Qd of ``design`` for each row (lat, v_n, v_e, f_n, f_e, dt) of ``kin``: the
+    forward pass's A and process model, vectorised (long steps one by one, as they are halved)."""
+    A = system_matrix_for(s, kin[:, 0], kin[:, 1], kin[:, 2], kin[:, 3], kin[:, 4])
+    dt = kin[:, 5]
+    c = process_constants(s, design) if const is None else const
+    n = len(c.keep)
+    Phi, Q = np.empty((len(kin), n, n)), np.empty((len(kin), n, n))
+    long = dt > model.MAX_VAN_LOAN_S
+    if (~long).any():
+        Phi[~long], Q[~long] = process_model(s, design, A[~long], dt[~long], c)
+    for m in np.flatnonzero(long):
+        Phi[m], Q[m] = process_model(s, design, A[m], float(dt[m]), c)
+    return Phi, Q
