@@ -732,11 +732,21 @@ def test_a_confirmed_day_long_jump_is_not_stepped_second_by_second(monkeypatch):
 
 def test_filter_reacquires_after_repeated_gating(sensor_runs):
     """After three gated shots in a row the filter doubts itself, not the sensor, says so, and
-    takes measurements again: it does not gate every good shot for the rest of the sortie."""
-    gw, events, _ = sensor_runs["outlier_first"]
+    takes measurements again: it does not gate every good shot for the rest of the sortie. The
+    case: the range-finder's offset jumps by 150 m a third of the way round (a first-shot outlier
+    no longer gets this far: the next shot contradicts the fix)."""
+    _, _, path = sensor_runs["clean"]
+    msgs = [m for _, m in tlog_messages(path)]
+    shots = sorted({m.time_usec for m in msgs if m.get_type() == "VORCAL_LASER_RANGE"})
+    t_jump = shots[len(shots) // 3]
+    for m in msgs:
+        if m.get_type() == "VORCAL_LASER_RANGE" and m.time_usec >= t_jump:
+            m.range_m += 150.0
+    p = Pipeline(SCENARIO)
+    events = [e for i in range(0, len(msgs), 200) for e in p.feed_many(msgs[i:i + 200])]  # as the gateway
     said = [e for e in events if e["type"] == "notice" and "re-acquiring" in e["text"]]
     assert len(said) >= 3 and all(e["level"] == "error" for e in said)
-    for tr in gw.pipeline.tracks.values():
+    for tr in p.tracks.values():
         assert tr.filt.reacquired[0] >= 1
         st = tr.status
         assert st.updates > st.gated + 10  # most shots are used again after re-acquiring

@@ -44,6 +44,11 @@ EXTRAPOLATE_S = 0.25
 (10 Hz positions: 0.1 s at 1.3 m/s^2 is 7 mm off a straight line), rather than waiting for the
 next INS sample: that keeps the live latency to the compute time."""
 OUTAGE_FACTOR = 2.5
+MAX_INS_GAP_S = 10.0
+"""Longest stretch without an INS position that a propagation step may interpolate across. Over
+10 s on a 10 km orbit the interpolated velocity's mean acceleration is the true mean to 0.1 %;
+beyond that the filters do not know the trajectory they would be propagating along, so they
+re-acquire instead (:meth:`ErrorStateFilter.reacquire`)."""
 MAX_VOR_QUEUE = 4096
 """VOR samples waiting for INS coverage (about 13 minutes at 5 Hz): beyond that the newest are
 dropped, so no flood can grow the queue."""
@@ -146,6 +151,28 @@ class InsBuffer:
 
     def attitude_at(self, t: float) -> np.ndarray:
         return _interp(self.att_t, self.att, t)
+
+    def gap_in(self, t0: float, t1: float) -> tuple[float, float]:
+        """The longest interval without an INS position that overlaps [t0, t1], as (length,
+        end): between neighbouring samples, before the first sample (from t0), or after the
+        newest (to t1, less the extrapolation the pipeline allows; end = t1 then)."""
+        ts = self.pos_t
+        if not ts:
+            return t1 - t0, t1
+        i = bisect.bisect_right(ts, t0)  # ts[i] is the first sample after t0
+        if i == 0:
+            best = (ts[0] - t0, ts[0])
+        else:
+            best = (0.0, t0)
+            i -= 1
+        for j in range(max(i, 0), len(ts) - 1):
+            if ts[j] >= t1:
+                return best
+            if ts[j + 1] - ts[j] > best[0]:
+                best = (ts[j + 1] - ts[j], ts[j + 1])
+        if ts[-1] < t1 and t1 - ts[-1] - EXTRAPOLATE_S > best[0]:
+            best = (t1 - ts[-1] - EXTRAPOLATE_S, t1)
+        return best
 
 
 @dataclass
@@ -347,9 +374,9 @@ class Pipeline:
             self.t_filter = self.ins.pos_t[0]
         step = self.s.filter.step_s
         if until - self.t_filter > INS_WINDOW_S:
-            # the clock jumped further than the INS buffer reaches (a confirmed jump, or a
-            # long gap): cross it in one step instead of one propagation per second
-            self._notice(until, "warning", f"time jumped {until - self.t_filter:.0f} s; filters propagated across it")
+            # the clock jumped further than the INS buffer reaches (a confirmed jump, or a long
+            # gap): no INS data for most of it, so the filters re-acquire (_propagate_to)
+            self._notice(until, "warning", f"time jumped {until - self.t_filter:.0f} s")
             self._propagate_to(math.floor(until / step) * step)
             self.vor_queue = deque(v for v in self.vor_queue if v[0] >= self.t_filter)
         while True:
@@ -368,7 +395,8 @@ class Pipeline:
             elif t_meas and t_meas[0] == t_next:
                 del self.pending[t_meas[2]]
                 self._propagate_to(t_next)
-                self._process_measurement(t_meas[0], t_meas[1])
+                if self.t_filter <= t_next:  # not inside a gap the filters re-acquired across
+                    self._process_measurement(t_meas[0], t_meas[1])
             else:
                 self._propagate_to(t_step)
         self._check_outage(until)
@@ -391,6 +419,12 @@ class Pipeline:
         dt = t - self.t_filter
         if dt <= 0:
             return
+        gap, end = self.ins.gap_in(self.t_filter, t)
+        if gap > MAX_INS_GAP_S:
+            self._bridge_gap(end, gap)  # to where the INS data resumes
+            if end < t:
+                self._propagate_to(t)
+            return
         mid = 0.5 * (self.t_filter + t)  # A at mid-step, as in the covariance analysis
         lat, _, _, v_n, v_e = self.ins.position_at(mid)
         a_n, a_e = self.ins.acceleration_at(mid)
@@ -402,6 +436,24 @@ class Pipeline:
                 tr.history.add_segment(lat, v_n, v_e, f_n, f_e, dt)
         self.t_filter = t
         if self.keep_history and abs(t / self.s.filter.step_s - round(t / self.s.filter.step_s)) < 1e-9:
+            self._record()
+
+    def _bridge_gap(self, t: float, gap: float) -> None:
+        """Cross a stretch without INS data honestly: the Markov states propagate exactly (their
+        dynamics do not involve the trajectory), the INS errors' covariance is re-opened to P0
+        and the position will be fixed anew and confirmed before any bin is recorded. One long
+        constant-A step would model a trajectory the filter does not have, and the heading it
+        then "learns" from the made-up specific force makes sigma_cal collapse."""
+        lat = self.ins.position_at(self.t_filter)[0]
+        A = system_matrix_for(self.s, lat, 0.0, 0.0, 0.0, 0.0)  # no kinematics assumed
+        for tr in self.tracks.values():
+            tr.filt.propagate_A(A, t - self.t_filter)
+            tr.filt.reacquire()
+        self.t_filter = t
+        self.vor_queue = deque(v for v in self.vor_queue if v[0] >= t)  # no INS position to place them
+        self._notice(t, "warning", f"no INS data for {gap:.0f} s: filters re-acquire (INS covariance re-opened; "
+                                   "the position is fixed anew and confirmed before bins are recorded)")
+        if self.keep_history:
             self._record()
 
     def _record(self) -> None:

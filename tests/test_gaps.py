@@ -1,0 +1,128 @@
+"""Gaps in the data are crossed honestly: losing data never improves a calibration.
+
+Reference: the same sortie, the same filter, without the gap. After a gap, with or without INS
+data inside it, the filter's sigma_cal is never below the uninterrupted filter's at the same
+instant; a gap without INS makes it re-acquire (fix anew, confirm) before bins are recorded.
+The Monte-Carlo test checks the re-acquired filter against the truth of a mechanised INS.
+"""
+
+import numpy as np
+import pytest
+
+from sim.endpoint import BOOT_OFFSET_S, encode, sortie_streams
+from sim.montecarlo import interval_transitions, nees, nees_bounds
+from sim.sortie import simulate
+from vorcal_link import dialect
+from vorcal_link.config import Scenario
+from vorcal_link.estimator import CONFIRMED, ErrorStateFilter
+from vorcal_link.filters import DESIGNS, filter_series
+from vorcal_link.pipeline import Pipeline
+
+S = Scenario().replace(**{"orbit.circuits": 1.3})
+GAP_FROM = 200.0
+INS_TYPES = {"GLOBAL_POSITION_INT", "ATTITUDE", "ALTITUDE", "SIM_STATE"}
+
+
+@pytest.fixture(scope="module")
+def messages():
+    mav = dialect.load().MAVLink(None)
+    out = []
+    for e in sortie_streams(S):
+        out += [(e.t, m) for m in encode(mav, e, S, 0.0)]
+    return out
+
+
+def run(messages, gap_s: float = 0.0, with_ins: bool = False):
+    """sigma_cal of the 20- and 10-state filters after each shot: {filter: {t: sigma}}, and the
+    pipeline. Messages in [GAP_FROM, GAP_FROM + gap_s) are lost (all of them, or with_ins: all
+    but the INS)."""
+    p = Pipeline(S, [DESIGNS["20"], DESIGNS["10"]])
+    sigma: dict[str, dict[float, float]] = {"20": {}, "10": {}}
+    events = []
+    batch = []
+    for t, m in messages:
+        if GAP_FROM <= t < GAP_FROM + gap_s and not (with_ins and m.get_type() in INS_TYPES):
+            continue
+        batch.append(m)
+        if len(batch) >= 200:
+            events += p.feed_many(batch)
+            batch = []
+    events += p.feed_many(batch)
+    for ev in events:
+        if ev["type"] == "filter_status":
+            sigma[ev["filter"]][round(ev["t"] - BOOT_OFFSET_S, 3)] = ev["sigma_cal_deg"]
+        if "t" in ev:
+            ev["t"] -= BOOT_OFFSET_S  # sortie time, as GAP_FROM
+    return sigma, events, p
+
+
+@pytest.fixture(scope="module")
+def baseline(messages):
+    return run(messages)
+
+
+@pytest.mark.parametrize("gap_s, with_ins", [(25.0, False), (95.0, False), (436.0, False), (200.0, True)])
+def test_sigma_after_a_gap_is_never_below_the_uninterrupted_filter(messages, baseline, gap_s, with_ins):
+    sigma, events, p = run(messages, gap_s, with_ins)
+    base = baseline[0]
+    for name in ("20", "10"):
+        after = {t: v for t, v in sigma[name].items() if t >= GAP_FROM + gap_s}
+        assert len(after) >= 2, (name, sorted(sigma[name]))
+        for t, v in after.items():
+            assert v >= base[name][t] * (1 - 1e-9), (name, t, v, base[name][t])
+    notices = [e["text"] for e in events if e["type"] == "notice"]
+    if with_ins:  # the INS carried the filters across: an outage, bridged, no re-acquisition
+        assert any("outage" in n for n in notices)
+        assert not any("no INS data" in n for n in notices)
+        assert p.tracks["20"].filt.confirmed[0]
+    else:
+        assert sum("no INS data" in n for n in notices) == 1, notices
+        # bins recorded only once the new fix is confirmed
+        points = [e for e in events if e["type"] == "profile_point" and e["filter"] == "20"
+                  and e["t"] >= GAP_FROM + gap_s]
+        first_ok = next(i for i, e in enumerate(points) if e["validity"] == "ok")
+        assert first_ok > 0 and not any(e["binned"] for e in points[:first_ok])
+        assert all(e["validity"] == "reacquiring" for e in points[:first_ok])
+
+
+def test_a_gap_cannot_make_sigma_collapse(messages, baseline):
+    """The failure this guards against: across a long gap one constant-A step "learnt" the
+    heading from a made-up specific force, and sigma_cal fell far below the uninterrupted
+    sortie's within two shots. Here it is re-acquired: the first sigma after the gap is at least
+    the first fix's (heading sigma 3.6 mrad alone is 0.2 deg)."""
+    sigma, _, _ = run(messages, 436.0)
+    after = sorted(t for t in sigma["20"] if t >= GAP_FROM + 436.0)
+    assert sigma["20"][after[0]] > 0.2
+    assert sigma["20"][after[0]] > 1.3 * baseline[0]["20"][after[0]]
+
+
+def test_reacquired_filter_is_not_overconfident_monte_carlo():
+    """200 runs of the mechanised INS, one circuit; shots 6 to 9 are lost with the INS data
+    (a 120 s gap), the filter re-acquires, then fixes anew. After the new fix is confirmed,
+    the run-average position NEES stays below its 99 % upper bound at every shot (the
+    re-opened covariance is conservative by design, so the lower bound is not asked for), and
+    every run re-confirmed without divergence."""
+    s = Scenario().replace(**{"orbit.circuits": 1.0, "sim.seed": 21})
+    runs = 200
+    data = simulate(s, runs, np.random.default_rng(21), truth="nonlinear")
+    fs = filter_series(s, data.traj, DESIGNS["20"])
+    Phi, Qd = interval_transitions(fs.Phi, fs.Qd, data.epochs)
+    f = ErrorStateFilter(s, DESIGNS["20"], runs=runs)
+    lost = range(6, 10)
+    _, hi = nees_bounds(runs, 2)
+    checked = 0
+    for m, k in enumerate(data.epochs):
+        f.propagate_with(Phi[m], Qd[m])
+        if m in lost:
+            continue
+        if m == lost.stop:
+            f.reacquire()
+        f.update(data.z[:, m], data.lat[:, k], data.lon[:, k], data.alt[:, k])
+        if m >= lost.stop + 1:
+            assert (f.fix == CONFIRMED).mean() >= 0.98
+            e = data.x_true[:, k, :2] - f.x[:, :2]
+            v = nees(e, f.P[:, :2, :2])
+            assert v.max() < 27.6  # no run far outside its covariance (1e-6 for chi2(2))
+            assert v.mean() <= hi, (m, v.mean(), hi)
+            checked += 1
+    assert checked >= 6
