@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from . import calibration, report
+from .filters import label as filter_label
 from .pipeline import Pipeline
 
 
@@ -78,7 +79,7 @@ def markdown(doc: dict) -> str:
         st = f.get("status") or {}
         fit = f.get("fit_smoothed") or f.get("fit_filtered") or {}
         truth = f.get("bins_vs_truth")
-        rows.append([f"{name}-state", f["bins_filled"], st.get("sigma_cal_deg", float("nan")),
+        rows.append([f"{filter_label(name)}", f["bins_filled"], st.get("sigma_cal_deg", float("nan")),
                      fit.get("alignment_deg", float("nan")), st.get("gated", 0), st.get("nis", float("nan")),
                      "-" if truth is None else
                      f"{truth['rms_deg']:.3f} / {truth['mean_sigma_deg']:.3f} / {truth['within_3_sigma']:.0%}"])
@@ -90,7 +91,7 @@ def markdown(doc: dict) -> str:
     diverged = [name for name, f in doc["filters"].items() if (f.get("status") or {}).get("diverged")]
     if warnings or diverged:
         lines += ["", "## Warnings", ""]
-        lines += [f"- **{name}-state filter diverged**: do not use its profile." for name in diverged]
+        lines += [f"- **{filter_label(name)} filter diverged**: do not use its profile." for name in diverged]
         lines += [f"- {n['level']}: {n['text']}" + (f" ({n['count']} times)" if n["count"] > 1 else "")
                   for n in warnings]
     for name, f in doc["filters"].items():
@@ -98,7 +99,7 @@ def markdown(doc: dict) -> str:
             fit, tol = f.get(f"fit_{key}"), f.get(f"tolerances_{key}")
             if fit is None:
                 continue
-            lines += ["", f"## {name}-state filter, {key} profile", "",
+            lines += ["", f"## {filter_label(name)} filter, {key} profile", "",
                       f"Alignment {fit['alignment_deg']:+.3f} deg; " + ", ".join(
                           f"{k}-cycle {fit['amplitudes_deg'][k]:.3f} deg at {fit['phases_deg'][k]:.0f} deg"
                           for k in fit["amplitudes_deg"]) + f"; residual rms {fit['residual_rms_deg']:.3f} deg.", ""]
@@ -135,7 +136,7 @@ def plot_profile(name: str, f: dict, s, path: Path) -> None:
     ax.axhline(tol, color="r", lw=0.8, ls=":", label=f"alignment ±{tol:g}°")
     ax.axhline(-tol, color="r", lw=0.8, ls=":")
     ax.set(xlim=(0, 360), xlabel="bearing from station (deg, true)", ylabel="VOR error (deg)",
-           title=f"VOR error profile, {name}-state filter")
+           title=f"VOR error profile, {filter_label(name)} filter")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 
 from .. import analysis, report
+from ..filters import label as filter_label
 from . import common
 
 HELP = "covariance analysis of the 20-, 12- and 10-state filters over a sortie"
@@ -84,7 +85,7 @@ def format_summary(rows: list[dict], markdown: bool = False) -> str:
     table = []
     for f in filters:
         cells = [f"{r['claimed_post_deg']:.3f} / {r['true_post_deg']:.3f}" for r in rows if r["filter"] == f]
-        table.append([f"{f}-state"] + cells)
+        table.append([filter_label(f)] + cells)
     return (report.markdown_table if markdown else report.text_table)(header, table)
 
 

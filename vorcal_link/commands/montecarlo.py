@@ -10,6 +10,7 @@ import numpy as np
 
 from .. import analysis, report
 from ..errors import UsageError
+from ..filters import label as filter_label
 from . import common
 
 HELP = "Monte Carlo of the calibration error (linear or nonlinear truth) against the covariance analysis"
@@ -147,14 +148,14 @@ def format_summary(rows: list[dict], runs: int, truth: str, markdown: bool = Fal
         mine = [r for r in rows if r["filter"] == f]
         cells = [f"{r['mc_std_post_deg']:.3f} / {r['cov_true_post_deg']:.3f}" for r in mine]
         first = mine[0]
-        table.append([f"{f}-state"] + cells + [
+        table.append([filter_label(f)] + cells + [
             f"{first['nees_pos_inside']:.2f} / {first['nees_full_inside']:.2f}", str(first["gated"]),
             str(first["diverged"])])
     title = f"calibration sigma after update (deg), {runs} runs, {truth} truth"
     text = title + "\n" + (report.markdown_table if markdown else report.text_table)(header, table)
     if any(r["diverged"] for r in rows):
         kept = "; ".join(
-            f"{f}-state " + ", ".join(f"{r['mc_std_post_kept_deg']:.3f}" for r in rows if r["filter"] == f)
+            f"{filter_label(f)} " + ", ".join(f"{r['mc_std_post_kept_deg']:.3f}" for r in rows if r["filter"] == f)
             for f in filters)
         text += f"\nMC sigma without the diverged runs: {kept}"
     return text
@@ -179,7 +180,7 @@ def plot_montecarlo(results, path) -> None:
         ax.plot(x, r.std_prior_deg, "x", color="C0", label="Monte Carlo, before update")
         ax.plot(x, r.std_post_deg, "o", mfc="none", color="C1", label="Monte Carlo, after update")
         lost = int(r.diverged.sum())
-        title = f"{name}-state filter, {r.runs} runs, {r.truth} truth"
+        title = f"{filter_label(name)} filter, {r.runs} runs, {r.truth} truth"
         if lost:
             ax.plot(x, r.std_post_kept_deg, "s", mfc="none", ms=4, color="C2",
                     label=f"Monte Carlo, after, without the {lost} diverged")
