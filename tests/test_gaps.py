@@ -126,3 +126,20 @@ def test_reacquired_filter_is_not_overconfident_monte_carlo():
             assert v.mean() <= hi, (m, v.mean(), hi)
             checked += 1
     assert checked >= 6
+
+
+def test_the_smoother_does_not_smooth_across_a_reacquisition(messages):
+    """Offline, the RTS pass stops at the re-acquisition: the record just before the gap keeps
+    its filtered estimate (zero smoother gain), while records further back are still smoothed
+    by the shots before the gap; and the smoothed profile is produced."""
+    p = Pipeline(S, [DESIGNS["20"]], keep_history=True)
+    for i in range(0, len(messages), 200):
+        p.feed_many([m for t, m in messages[i:i + 200] if not GAP_FROM <= t < GAP_FROM + 95.0])
+    h = p.tracks["20"].history
+    assert len(h.breaks) == 1
+    b = next(iter(h.breaks))
+    t, xs, _ = h.smooth()
+    x = h.x.all()
+    np.testing.assert_array_equal(xs[b - 1], x[b - 1])
+    assert np.abs(xs[: b - 40, :2] - x[: b - 40, :2]).max() > 1.0  # smoothed before that
+    assert np.isfinite(p.smoothed_profiles()["20"]["error_deg"]).sum() >= 10

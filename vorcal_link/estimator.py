@@ -245,13 +245,9 @@ class ErrorStateFilter:
     def reacquire(self) -> None:
         """Start again from the INS (every run): its error covariance back to P0, the position to
         be fixed anew and confirmed. For a gap without INS data, where the propagation cannot
-        know the trajectory it crossed. The Markov states keep what was learnt of them. A
-        smoother must not carry information across this point, so the stored transition into
-        it is Phi = 0 with the re-opened covariance as its noise (the RTS gain there is zero)."""
+        know the trajectory it crossed. The Markov states keep what was learnt of them."""
         self.flush()
         self._reopen(np.ones(self.runs, bool), lost=False)
-        self._mark_Phi = np.zeros((self.n, self.n))
-        self._mark_Q = self.P[0].copy()
 
     def _reopen(self, runs: np.ndarray, lost: bool = True) -> None:
         """Reset the INS-error covariance of ``runs`` to P0 (keeping the estimate), so the next

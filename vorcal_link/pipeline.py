@@ -449,6 +449,8 @@ class Pipeline:
         for tr in self.tracks.values():
             tr.filt.propagate_A(A, t - self.t_filter)
             tr.filt.reacquire()
+            if tr.history is not None:
+                tr.history.add_break()  # the smoother must not carry information across
         self.t_filter = t
         self.vor_queue = deque(v for v in self.vor_queue if v[0] >= t)  # no INS position to place them
         self._notice(t, "warning", f"no INS data for {gap:.0f} s: filters re-acquire (INS covariance re-opened; "

@@ -71,6 +71,7 @@ class History:
         self.x = Rows(self.n)
         self.P = Rows(len(self.triu[0]))
         self.segments = Rows(7)  # record index it leads to, lat, v_n, v_e, f_n, f_e, dt
+        self.breaks: set[int] = set()  # records no transition leads to (the filter re-acquired)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -78,6 +79,12 @@ class History:
     def add_segment(self, lat: float, v_n: float, v_e: float, f_n: float, f_e: float, dt: float) -> None:
         """A propagation over ``dt`` with these INS kinematics, towards the next record."""
         self.segments.append((len(self.t), lat, v_n, v_e, f_n, f_e, dt))
+
+    def add_break(self) -> None:
+        """The next record is not linked to the one before (a gap the filter re-acquired across):
+        its step is Phi = 0 with the record's own covariance as noise, so the RTS gain into it
+        is zero and nothing is smoothed across."""
+        self.breaks.add(len(self.t))
 
     def add_state(self, t: float, x: np.ndarray, P: np.ndarray) -> None:
         self.t.append(t)
@@ -100,7 +107,7 @@ class History:
         Phi = np.broadcast_to(np.eye(self.n), (k, self.n, self.n)).copy()
         Q = np.zeros((k, self.n, self.n))
         if not len(seg):
-            return Phi, Q
+            return self._break(Phi, Q, lo, hi)
         P_seg, Q_seg = discretize_segments(self.s, self.design, seg[:, 1:], self.process)
         j = seg[:, 0].astype(int) - lo
         counts = np.bincount(j, minlength=k)
@@ -109,6 +116,12 @@ class History:
         for m in np.flatnonzero(~single):  # several segments to one record: compose in order
             Phi[j[m]] = P_seg[m] @ Phi[j[m]]
             Q[j[m]] = P_seg[m] @ Q[j[m]] @ P_seg[m].T + Q_seg[m]
+        return self._break(Phi, Q, lo, hi)
+
+    def _break(self, Phi: np.ndarray, Q: np.ndarray, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
+        for b in self.breaks:
+            if lo <= b < hi:
+                Phi[b - lo], Q[b - lo] = 0.0, self.covariances(b, b + 1)[0]
         return Phi, Q
 
     def _segments_for(self, lo: int, hi: int) -> np.ndarray:
