@@ -11,6 +11,12 @@ Streams (aircraft time since boot on every message):
     VORCAL_LOS_ANGLES        with each laser shot, resolver angles in the body frame
     VORCAL_VOR_RADIAL        station.receiver_rate_hz (default 5 Hz)
 
+With ``vor_source="asv-sdr"`` the VOR receiver is an asv-soft SDR payload instead (component
+``PAYLOAD_COMPONENT``): a 1 Hz HEARTBEAT of type 251 in VOR mode (custom_mode 13137), and an
+ASV_SDR_RECORD_DATA_VOR per sample, stamped in UNIX time (the aircraft's SYSTEM_TIME maps it),
+with the true position as the payload's filtered position and the true attitude. With
+``asv_wrapped`` each record goes out inside a V2_EXTENSION, as asv-soft's wrap feature sends it.
+
 The INS errors come from :func:`sim.sortie.simulate` at the filter step and are interpolated to
 each message's instant; the truth orbit is sampled at 50 Hz.
 """
@@ -35,6 +41,8 @@ BOOT_OFFSET_S = 1200.0  # the INS was aligned on the ground 20 min before the or
 ATTITUDE_HZ, POSITION_HZ, HEARTBEAT_HZ = 50.0, 10.0, 1.0
 SIMULATED = 128  # flags bit in our messages: simulated data must not pass as a real calibration
 VALID = 1
+VOR_SOURCES = ("vorcal", "asv-sdr")
+PAYLOAD_COMPONENT = 25  # MAV_COMP_ID_USER1: the SDR payload beside the autopilot (component 1)
 
 
 @dataclass
@@ -88,7 +96,10 @@ def sortie_streams(s: Scenario, duration: float | None = None, seed: int | None 
     # the VOR receiver
     tv, _, radial = vor_samples(s, data.traj, rng)
     keep = tv <= t_end
-    streams.append((Emission(t, "VOR", (r,)) for t, r in zip(tv[keep], radial[keep], strict=True)))
+    tr = data.traj
+    where = [np.interp(tv[keep], tr.t, v) for v in (tr.lat, tr.lon, tr.alt, tr.v_n, tr.v_e, tr.roll,
+                                                     np.unwrap(tr.heading))]
+    streams.append((Emission(t, "VOR", (r, *w)) for t, r, *w in zip(tv[keep], radial[keep], *where, strict=True)))
     yield from heapq.merge(*streams, key=lambda e: e.t)
 
 
@@ -129,10 +140,44 @@ def encode(mav, e: Emission, s: Scenario, t_unix0: float) -> list:
             mav.vorcal_los_angles_encode(us, float(a), float(el), flags),
         ]
     if e.kind == "VOR":
-        (radial,) = e.values
+        radial = e.values[0]
         ident = s.station.ident.encode()[:4]
         return [mav.vorcal_vor_radial_encode(us, float(radial) % 360.0, ident, s.station.frequency_khz, -70.0, flags)]
     raise ValueError(e.kind)
+
+
+def encode_payload(pmav, e: Emission, s: Scenario, t_unix0: float, wrapped: bool = False) -> list[bytes]:
+    """Frames an asv-soft SDR payload in VOR mode sends for one emission (``pmav`` is its
+    MAVLink object): its heartbeat each second, a VOR record per receiver sample."""
+    from vorcal_link import asv_sdr
+
+    if e.kind == "HEARTBEAT":
+        from pymavlink.dialects.v20 import common as c
+
+        hb = pmav.heartbeat_encode(asv_sdr.MAV_TYPE_ASV_SDR_PAYLOAD, c.MAV_AUTOPILOT_INVALID,
+                                   c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, asv_sdr.CUSTOM_MODE_VOR, c.MAV_STATE_ACTIVE)
+        return [_pack(pmav, hb)]
+    if e.kind != "VOR":
+        return []
+    radial, lat, lon, alt, v_n, v_e, roll, heading = e.values
+    lat_e7, lon_e7 = int(round(np.degrees(lat) * 1e7)), int(round(np.degrees(lon) * 1e7))
+    yaw = float(np.mod(heading + np.pi, 2 * np.pi) - np.pi)
+    ident = s.station.ident.encode()[:4]
+    rec = pmav.asv_sdr_record_data_vor_encode(
+        data_index=int(round(e.t * s.station.receiver_rate_hz)), record_guid=[0] * 16,
+        time_unix_usec=int(round((t_unix0 + e.t) * 1e6)),
+        gnss_fix_type=0, gnss_lat=0, gnss_lon=0, gnss_alt=0, gnss_eph=65535, gnss_epv=65535, gnss_vel=65535,
+        gnss_satellites_visible=255, gnss_alt_ellipsoid=0, gnss_h_acc=0, gnss_v_acc=0, gnss_vel_acc=0,
+        lat=lat_e7, lon=lon_e7, alt=int(round(alt * 1e3)), relative_alt=int(round((alt - s.station.alt_m) * 1e3)),
+        vx=int(round(v_n * 100)), vy=int(round(v_e * 100)), vz=0,
+        hdg=int(round(np.degrees(heading) * 100)) % 36000, roll=float(roll), pitch=0.0, yaw=yaw,
+        total_freq=s.station.frequency_khz * 1000, carrier_offset=0, azimuth=float(radial) % 360.0,
+        power=-70.0, field_strength=0.0, am_30=30.0, freq_30=0, am_9960=30.0, freq_9960=0, deviation=16.0,
+        code_id_am_1020=10.0, code_id_freq_1020=0, code_id=ident, measure_time=int(1000 / s.station.receiver_rate_hz))
+    if not wrapped:
+        return [_pack(pmav, rec)]
+    # asv-soft's wrapper carries the inner frame's sequence number: one number per record
+    return [_pack(pmav, asv_sdr.wrap(bytes(rec.pack(pmav)), pmav))]
 
 
 def _pack(mav, msg) -> bytes:
@@ -170,9 +215,13 @@ def _tcpin_writer(conn):
 
 def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: float | None = None,
                  seed: int | None = None, signing=None, faults=None,
-                 progress=None, exit_with_parent: bool = False) -> int:
+                 progress=None, exit_with_parent: bool = False, vor_source: str = "vorcal",
+                 asv_wrapped: bool = False) -> int:
     """Send the sortie to ``url`` paced at ``rate`` x real time (None: as fast as possible).
-    A ``.tlog`` path is written directly, with the aircraft's time as the record time."""
+    A ``.tlog`` path is written directly, with the aircraft's time as the record time.
+    ``vor_source`` "asv-sdr" plays an asv-soft SDR payload as the VOR receiver."""
+    if vor_source not in VOR_SOURCES:
+        raise ValueError(f"vor_source must be one of {VOR_SOURCES}, not {vor_source!r}")
     import os
     import socket
     import time
@@ -188,8 +237,8 @@ def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: 
         sink = logs.TlogWriter(spec.path)
         mav = mod.MAVLink(None, srcSystem=1, srcComponent=1)
 
-        def write(msg, t: float) -> None:
-            sink.write(_pack(mav, msg), t_unix0 + t)
+        def write_frame(data: bytes, t: float) -> None:
+            sink.write(data, t_unix0 + t)
     else:
         conn = link.open_mavlink(url, input=False, source_system=1, source_component=1, signing=signing)
         mav = conn.mav
@@ -209,12 +258,14 @@ def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: 
         if sink is not None:
             sink.conn_write = raw_write
 
-        def write(msg, t: float) -> None:
-            data = _pack(mav, msg)
+        def write_frame(data: bytes, t: float) -> None:
             if sink is not None:
                 sink.send(data, t)
             else:
                 raw_write(data)
+    payload = vor_source == "asv-sdr"
+    pmav = mod.MAVLink(None, srcSystem=mav.srcSystem, srcComponent=PAYLOAD_COMPONENT)
+    pmav.signing = mav.signing  # the payload signs with the aircraft's link key, if it signs
     sent = 0
     wall0 = time.monotonic()
     parent = os.getppid()
@@ -225,8 +276,14 @@ def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: 
                 lag = e.t / rate - (time.monotonic() - wall0)
                 if lag > 0.002:
                     time.sleep(lag)
+            if payload and e.kind in ("VOR", "HEARTBEAT"):
+                for frame in encode_payload(pmav, e, s, t_unix0, asv_wrapped):
+                    write_frame(frame, e.t)
+                    sent += 1
+            if payload and e.kind == "VOR":
+                continue
             for msg in encode(mav, e, s, t_unix0):
-                write(msg, e.t)
+                write_frame(_pack(mav, msg), e.t)
                 sent += 1
             if exit_with_parent and sent % 2000 == 0 and os.getppid() != parent:
                 break  # whoever started us is gone (a killed demo): stop sending

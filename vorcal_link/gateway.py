@@ -18,14 +18,15 @@ from typing import Any
 
 import numpy as np
 
-from . import dialect, link, logs, model
+from . import asv_sdr, dialect, link, logs, model
 from .config import Scenario
 from .decode import make_decoder
 from .filters import FilterDesign
 from .pipeline import PIPELINE_HANDLERS, FilterStatus, Pipeline
 
-# what the pipeline reads from a log; everything else is skipped undecoded
-PIPELINE_INPUTS = tuple(PIPELINE_HANDLERS)
+# what the pipeline reads from a log (and the asv-soft wrapper around some of it); everything
+# else is skipped undecoded
+PIPELINE_INPUTS = (*PIPELINE_HANDLERS, asv_sdr.WRAPPER)
 CHUNK = 200  # messages processed per hold of the lock
 STATUS_SCHEMA = {"type": "object", "properties": {
     "t": {"type": "number"}, "filter": {"type": "string"}, "sigma_cal_deg": {"type": "number"},
@@ -208,6 +209,7 @@ class Gateway:
         it = logs.open_log(str(self.spec.path), salvage=self.salvage, crc_extra=logs.crc_extra_map(mod, ids),
                            msgids=ids)
         validator = link.ValidatorState()
+        inner_mav = mod.MAVLink(None)
         t0_log = t0_wall = None
         batch: list[tuple[float, Any]] = []
         try:
@@ -219,6 +221,11 @@ class Gateway:
                 except Exception:
                     self.rejects.reject("bad_crc_or_frame")
                     continue
+                if msg.get_type() == asv_sdr.WRAPPER and msg.message_type == asv_sdr.WRAP_MESSAGE_TYPE:
+                    msg = asv_sdr.unwrap(msg, inner_mav)
+                    if msg is None:  # a damaged frame inside
+                        self.rejects.reject("bad_crc_or_frame")
+                        continue
                 reason = link.validate(msg, validator)
                 if reason:
                     self.rejects.reject(reason)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from vorcal_link import dialect
+from vorcal_link import asv_sdr, dialect
 from vorcal_link.errors import VorcalError
 
 __all__ = [
@@ -410,8 +410,11 @@ _TIME_FIELD = {
     "VORCAL_VOR_RADIAL": "time_usec",
     "VORCAL_FILTER_STATUS": "time_usec",
     "VORCAL_PROFILE_POINT": "time_usec",
+    "GPS_RAW_INT": "time_usec",
+    "GPS_INPUT": "time_usec",
+    "ASV_SDR_RECORD_DATA_VOR": "time_unix_usec",
 }
-_TIME_SCALE = {"time_boot_ms": 1e-3, "time_usec": 1e-6}  # to seconds
+_TIME_SCALE = {"time_boot_ms": 1e-3, "time_usec": 1e-6, "time_unix_usec": 1e-6}  # to seconds
 # Fields that split one message type into independent time streams (per filter, per bin).
 _STREAM_FIELDS = {
     "VORCAL_FILTER_STATUS": ("filter_states",),
@@ -481,6 +484,34 @@ def _check_vor(m: Any) -> str | None:
     return None if lo <= m.frequency_khz <= hi else "out_of_range"
 
 
+def _check_gnss_position(lat: int, lon: int, alt_mm: int) -> str | None:
+    if not (-900_000_000 <= lat <= 900_000_000 and -1_800_000_000 <= lon <= 1_800_000_000):
+        return "out_of_range"
+    return None if -1_000_000 <= alt_mm <= 20_000_000 else "out_of_range"
+
+
+def _check_gps_raw(m: Any) -> str | None:
+    # without a 2D/3D fix (fix_type < 2) the position fields mean nothing; the pipeline skips it
+    return _check_gnss_position(m.lat, m.lon, m.alt) if m.fix_type >= 2 else None
+
+
+def _check_gps_input(m: Any) -> str | None:
+    if not _finite(m.alt, m.vn, m.ve, m.vd, m.horiz_accuracy, m.vert_accuracy, m.speed_accuracy):
+        return "non_finite"
+    if m.fix_type < 2:
+        return None
+    return _check_gnss_position(m.lat, m.lon, int(m.alt * 1000))
+
+
+def _check_asv_vor(m: Any) -> str | None:
+    """asv-soft's VOR record: the azimuth (deg) as a radial, and its GNSS fix when it has one."""
+    if not _finite(m.azimuth, m.roll, m.pitch, m.yaw):
+        return "non_finite"
+    if not 0.0 <= m.azimuth <= 360.0:
+        return "out_of_range"
+    return _check_gnss_position(m.gnss_lat, m.gnss_lon, m.gnss_alt) if m.gnss_fix_type >= 2 else None
+
+
 _CHECKS: dict[str, Callable[[Any], str | None]] = {
     "ATTITUDE": _check_attitude,
     "GLOBAL_POSITION_INT": _check_global_position,
@@ -488,6 +519,9 @@ _CHECKS: dict[str, Callable[[Any], str | None]] = {
     "VORCAL_LASER_RANGE": _check_laser,
     "VORCAL_LOS_ANGLES": _check_los,
     "VORCAL_VOR_RADIAL": _check_vor,
+    "GPS_RAW_INT": _check_gps_raw,
+    "GPS_INPUT": _check_gps_input,
+    "ASV_SDR_RECORD_DATA_VOR": _check_asv_vor,
 }
 
 
@@ -675,6 +709,7 @@ class MavlinkReceiver:
         self._last_seq: dict[tuple[int, int], int] = {}
         self._seq_received: Counter[tuple[int, int]] = Counter()
         self._seq_lost: Counter[tuple[int, int]] = Counter()
+        self._inner_mav = dialect.load().MAVLink(None)  # decodes asv-soft wrapped frames
 
     # -- public ---------------------------------------------------------------------------
 
@@ -917,7 +952,13 @@ class MavlinkReceiver:
         if mtype.startswith("UNKNOWN_"):
             self.rejects.reject("unknown_id")
             return
-        self._track_seq(m)
+        self._track_seq(m)  # the outer frame's sequence, for a wrapped one
+        if mtype == asv_sdr.WRAPPER and m.message_type == asv_sdr.WRAP_MESSAGE_TYPE:
+            inner = asv_sdr.unwrap(m, self._inner_mav)
+            if inner is None:
+                self.rejects.reject("bad_crc_or_frame")
+                return
+            m, mtype = inner, inner.get_type()
         if self.check_fields:
             try:
                 reason = validate(m, self.validator)

@@ -16,6 +16,10 @@ Per message type:
   and every filter propagates to the instant and updates.
 * VORCAL_VOR_RADIAL: each filter's corrected position at the sample's instant gives the
   reference bearing; the radial minus the reference is one profile point.
+* ASV_SDR_RECORD_DATA_VOR (an asv-soft SDR payload, :mod:`vorcal_link.asv_sdr`) is a VOR sample
+  too: its azimuth is the radial, its ``time_unix_usec`` is mapped to the aircraft clock with
+  the aircraft's SYSTEM_TIME (UNIX time against time since boot). Records that arrive before
+  the first SYSTEM_TIME wait for it. The payload's HEARTBEAT (type 251) names its mode.
 * SIM_STATE (simulator truth, if present) lets the pipeline report the true position error and
   NEES; a real aircraft does not send it.
 """
@@ -30,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from . import attitude, calibration, geometry, model
+from . import asv_sdr, attitude, calibration, geometry, model
 from .analysis import cal_sigma_deg
 from .config import Scenario
 from .estimator import REACQUIRE_AFTER, ErrorStateFilter, system_matrix_for
@@ -54,6 +58,8 @@ MAX_VOR_QUEUE = 4096
 dropped, so no flood can grow the queue."""
 MAX_PENDING = 256
 """Laser shots waiting for their pair or for INS coverage; beyond that the newest are dropped."""
+UNPLACED_MAX = 200  # UNIX-stamped records kept while no SYSTEM_TIME has mapped the clock yet
+CLOCK_STEP_S = 1.0  # a SYSTEM_TIME mapping that moves more than this is reported
 
 
 def _interp(ts: deque, vs: deque, t: float) -> Any:
@@ -272,6 +278,13 @@ class Pipeline:
         self.t_first: float | None = None
         self.t_last: float = 0.0
         self.message_count = 0
+        # UNIX time - aircraft time (us), from SYSTEM_TIME; integers, so that a mapped stamp is
+        # as exact as the aircraft's own (a float at 1.7e9 s is 0.2 us coarse, and a sample a
+        # hair before the filter's instant would count as too late)
+        self.unix_offset_us: int | None = None
+        self.unplaced: deque[tuple[int, float]] = deque(maxlen=UNPLACED_MAX)  # (unix us, radial)
+        self.vor_sources: dict[str, int] = {}  # "vorcal receiver" / "asv-sdr payload" -> samples
+        self.payload_mode: dict[tuple[int, int], str] = {}  # asv-soft payloads seen -> their mode
 
     # ------------------------------------------------------------------ input
 
@@ -323,19 +336,56 @@ class Pipeline:
             p["az"], p["el"] = float(m.azimuth_rad), float(m.elevation_rad)
 
     def _on_vor(self, m: Any) -> None:
+        if m.flags & 1:
+            self._queue_vor(m.time_usec / 1e6, float(m.radial_deg), "vorcal receiver")
+
+    def _queue_vor(self, t: float, radial_deg: float, source: str) -> None:
         """Queue a VOR sample in time order (a late or far-future sample takes its place and
         blocks nothing behind it); the queue is bounded, the newest dropped first."""
-        t = m.time_usec / 1e6
-        if not (m.flags & 1) or (self.t_filter is not None and t < self.t_filter):  # older: too late to place
+        if self.t_filter is not None and t < self.t_filter:  # older: too late to place
             return
         q = self.vor_queue
-        item = (t, float(m.radial_deg) % 360.0)
+        item = (t, radial_deg % 360.0)
         if not q or t >= q[-1][0]:
             q.append(item)
         else:
             q.insert(bisect.bisect_right(q, item), item)
         if len(q) > MAX_VOR_QUEUE:
             q.pop()
+        if source not in self.vor_sources and self.vor_sources:
+            self._notice(t, "warning", f"VOR radials from a second source ({source}) are mixed into the profile")
+        self.vor_sources[source] = self.vor_sources.get(source, 0) + 1
+
+    def _on_system_time(self, m: Any) -> None:
+        """SYSTEM_TIME maps UNIX time to the aircraft's time since boot. A payload's own
+        SYSTEM_TIME would speak of the payload's boot, so only the aircraft's counts."""
+        if not m.time_unix_usec or (m.get_srcSystem(), m.get_srcComponent()) in self.payload_mode:
+            return
+        offset = int(m.time_unix_usec) - int(m.time_boot_ms) * 1000
+        if self.unix_offset_us is not None and abs(offset - self.unix_offset_us) > CLOCK_STEP_S * 1e6:
+            step = (offset - self.unix_offset_us) / 1e6
+            self._notice(self.t_last, "warning", f"aircraft UNIX clock stepped by {step:+.1f} s (SYSTEM_TIME); "
+                                                 "UNIX-stamped records follow the new mapping")
+        self.unix_offset_us = offset
+        while self.unplaced:
+            t_unix, radial = self.unplaced.popleft()
+            self._queue_vor((t_unix - offset) / 1e6, radial, "asv-sdr payload")
+
+    def _on_heartbeat(self, m: Any) -> None:
+        if asv_sdr.is_payload_heartbeat(m):
+            src = (m.get_srcSystem(), m.get_srcComponent())
+            mode = asv_sdr.mode_name(m.custom_mode)
+            if self.payload_mode.get(src) != mode:
+                self._notice(self.t_last, "info", f"asv-soft SDR payload {src[0]}/{src[1]} in {mode} mode")
+            self.payload_mode[src] = mode
+
+    def _on_asv_vor(self, m: Any) -> None:
+        """An asv-soft VOR record: its azimuth is the radial FROM the station (what a VOR
+        receiver indicates), stamped in UNIX time."""
+        if self.unix_offset_us is None:
+            self.unplaced.append((int(m.time_unix_usec), float(m.azimuth)))
+            return
+        self._queue_vor((int(m.time_unix_usec) - self.unix_offset_us) / 1e6, float(m.azimuth), "asv-sdr payload")
 
     def _on_sim_state(self, m: Any) -> None:
         lat = m.lat_int * 1e-7 if getattr(m, "lat_int", 0) else m.lat
@@ -674,4 +724,7 @@ PIPELINE_HANDLERS = {
     "VORCAL_LOS_ANGLES": Pipeline._on_angles,
     "VORCAL_VOR_RADIAL": Pipeline._on_vor,
     "SIM_STATE": Pipeline._on_sim_state,
+    "SYSTEM_TIME": Pipeline._on_system_time,
+    "HEARTBEAT": Pipeline._on_heartbeat,
+    asv_sdr.RECORD_VOR: Pipeline._on_asv_vor,
 }

@@ -26,6 +26,7 @@ OUTPUT_PATH = HERE / "vorcal.py"
 DIALECT_NAME = "vorcal"
 # mavgen resolves <include> relative to the XML, so these must sit beside it.
 INCLUDED_XML = ("common.xml", "standard.xml", "minimal.xml")
+OWN_INCLUDED_XML = ("asv_sdr_subset.xml",)  # ours, next to vorcal.xml
 
 
 def shipped_dialect_dir() -> Path:
@@ -56,6 +57,8 @@ def render(xml_path: Path = XML_PATH) -> str:
         work = Path(tmp)
         for name in INCLUDED_XML:
             shutil.copyfile(src / name, work / name)
+        for name in OWN_INCLUDED_XML:
+            shutil.copyfile(HERE / name, work / name)
         shutil.copyfile(xml_path, work / f"{DIALECT_NAME}.xml")
         out = work / f"{DIALECT_NAME}.py"
         opts = mavgen.Opts(str(out), wire_protocol="2.0", language="Python3", validate=True)

@@ -8,9 +8,11 @@
     53000 - 53009  aircraft sensor messages
     53010 - 53019  gateway outputs
   Ids are above 255, so this dialect works with MAVLink 2 only.
+  asv_sdr_subset.xml adds the asv-soft SDR payload's VOR record (13137), which we read.
 -->
 <mavlink>
   <include>common.xml</include>
+  <include>asv_sdr_subset.xml</include>
   <enums>
     <enum name="VORCAL_LASER_FLAGS" bitmask="true">
       <description>Status bits of a laser range reading.</description>
