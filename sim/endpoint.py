@@ -9,6 +9,7 @@ Streams (aircraft time since boot on every message):
     SIM_STATE                10 Hz   the truth, so a demo can score itself
     VORCAL_LASER_RANGE       every measurement_interval_s (default 30 s)
     VORCAL_LOS_ANGLES        with each laser shot, resolver angles in the body frame
+                             (both with target_id: 0 the station, 1.. the [[targets]])
     VORCAL_VOR_RADIAL        station.receiver_rate_hz (default 5 Hz)
 
 With ``vor_source="asv-sdr"`` the VOR receiver is an asv-soft SDR payload instead (component
@@ -89,9 +90,10 @@ def sortie_streams(s: Scenario, duration: float | None = None, seed: int | None 
     # laser shots and resolver angles at the measurement epochs
     tm = data.t_meas
     keep = tm <= t_end
-    streams.append((Emission(t, "LASER", (r, a, e, o)) for t, r, a, e, o in zip(
+    target = np.zeros(len(tm), int)  # every shot on the station (target 0)
+    streams.append((Emission(t, "LASER", (r, a, e, o, g)) for t, r, a, e, o, g in zip(
         tm[keep], data.range_m[0][keep], data.body_az[0][keep], data.body_el[0][keep], data.outlier[0][keep],
-        strict=True)))
+        target[keep], strict=True)))
 
     # the VOR receiver
     tv, _, radial = vor_samples(s, data.traj, rng)
@@ -134,10 +136,10 @@ def encode(mav, e: Emission, s: Scenario, t_unix0: float) -> list:
             mav.system_time_encode(int((t_unix0 + e.t) * 1e6), ms),
         ]
     if e.kind == "LASER":
-        r, a, el, outlier = e.values
+        r, a, el, outlier, target = e.values
         return [
-            mav.vorcal_laser_range_encode(us, float(r), 0.3 if outlier else 0.9, flags),
-            mav.vorcal_los_angles_encode(us, float(a), float(el), flags),
+            mav.vorcal_laser_range_encode(us, float(r), 0.3 if outlier else 0.9, flags, int(target)),
+            mav.vorcal_los_angles_encode(us, float(a), float(el), flags, int(target)),
         ]
     if e.kind == "VOR":
         radial = e.values[0]

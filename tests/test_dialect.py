@@ -22,9 +22,9 @@ ID_RANGE = range(53000, 53100)
 
 # Values exactly representable in float32, so equality after the wire is exact.
 SAMPLES = {
-    "VORCAL_LASER_RANGE": dict(time_usec=2**40 + 7, range_m=10234.5, strength=0.75, flags=3),
+    "VORCAL_LASER_RANGE": dict(time_usec=2**40 + 7, range_m=10234.5, strength=0.75, flags=3, target_id=2),
     "VORCAL_LOS_ANGLES": dict(
-        time_usec=123456789, azimuth_rad=-1.25, elevation_rad=-0.0625, flags=1
+        time_usec=123456789, azimuth_rad=-1.25, elevation_rad=-0.0625, flags=1, target_id=1
     ),
     "VORCAL_VOR_RADIAL": dict(
         time_usec=5_000_000,
@@ -136,6 +136,42 @@ def test_round_trip_exact(mod, name):
         got = getattr(msg, field)
         expected = value.decode("ascii") if isinstance(value, bytes) else value
         assert got == expected, field
+
+
+@pytest.mark.parametrize("name", ["VORCAL_LASER_RANGE", "VORCAL_LOS_ANGLES"])
+def test_target_id_is_a_compatible_extension(mod, name):
+    """target_id sits after <extensions/>: the CRC_EXTRA is what the fields before it give (so a
+    sender built before it still checks), and such a sender's shorter frame means target 0."""
+    from pymavlink.generator.mavcrc import x25crc
+
+    cls = mod.mavlink_map[MESSAGES[name]]
+    assert cls.fieldnames[-1] == "target_id"
+    root = ET.parse(dialect.XML_PATH).getroot()
+    msg = next(m for m in root.iter("message") if m.get("name") == name)
+    base = []
+    for el in msg:
+        if el.tag == "extensions":
+            break
+        if el.tag == "field":
+            base.append((el.get("type"), el.get("name")))
+    size = {"uint64_t": 8, "float": 4, "uint8_t": 1}
+    base.sort(key=lambda f: -size[f[0]])  # wire order (a stable sort)
+    crc = x25crc(f"{name} ".encode())
+    for ftype, fname in base:
+        crc.accumulate_str(f"{ftype} {fname} ")
+    assert cls.crc_extra == (crc.crc & 0xFF) ^ (crc.crc >> 8)
+    # an old sender: the payload without the extension byte, framed and CRC'd by hand
+    values = {k: v for k, v in SAMPLES[name].items() if k != "target_id"}
+    full = cls(**values, target_id=0).pack(mod.MAVLink(None, srcSystem=1, srcComponent=1))
+    n = sum(size[t] for t, _ in base)
+    assert n == cls.unpacker.size - 1
+    payload = bytes(full[10:10 + full[1]])[:n]
+    header = bytes([0xFD, n]) + bytes(full[2:10])
+    c = x25crc(header[1:] + payload)
+    c.accumulate(bytes([cls.crc_extra]))
+    frame = header + payload + bytes([c.crc & 0xFF, c.crc >> 8])
+    got = mod.MAVLink(None).decode(bytearray(frame))
+    assert got.get_type() == name and got.target_id == 0 and got.time_usec == values["time_usec"]
 
 
 def test_four_char_ident_survives(mod):

@@ -328,12 +328,21 @@ class Pipeline:
 
     def _on_laser(self, m: Any) -> None:
         if m.flags & 1:  # VALID
-            self._pending_shot(m.time_usec)["range"] = float(m.range_m)
+            p = self._pending_shot(m.time_usec)
+            p["range"] = float(m.range_m)
+            self._aim(p, m.target_id)
 
     def _on_angles(self, m: Any) -> None:
         if m.flags & 1:
             p = self._pending_shot(m.time_usec)
             p["az"], p["el"] = float(m.azimuth_rad), float(m.elevation_rad)
+            self._aim(p, m.target_id)
+
+    @staticmethod
+    def _aim(p: dict[str, Any], target: int) -> None:
+        """The shot's target (0 the station, 1.. the scenario's [[targets]]); a range and angles
+        stamped alike but aimed at different targets are no shot (-1, dropped)."""
+        p["target"] = target if p.get("target", target) == target else -1
 
     def _on_vor(self, m: Any) -> None:
         if m.flags & 1:
@@ -519,6 +528,16 @@ class Pipeline:
         tr.history.add_state(t, f.x[0], f.P[0])
 
     def _process_measurement(self, t: float, p: dict[str, float]) -> None:
+        target = int(p.get("target", 0))
+        if not self._has_target(target):
+            key = ("warning", f"laser shots on target {target} dropped: " + (
+                "range and angles of one instant name different targets" if target < 0 else
+                "the scenario has no such target"))
+            if key not in self.notice_counts:
+                self._notice(t, *key)
+            else:
+                self.notice_counts[key] += 1
+            return
         lat, lon, alt, _, _ = self.ins.position_at(t)
         roll, pitch, yaw = self.ins.attitude_at(t)
         z = np.full(3, np.nan)
@@ -535,7 +554,7 @@ class Pipeline:
         for tr in self.tracks.values():
             f = tr.filt
             f.flush()
-            accept = f.update(np.where(available, z, 0.0)[None], lat, lon, alt, available=available[None])
+            accept = self._update_shot(f, np.where(available, z, 0.0)[None], lat, lon, alt, available[None], target)
             if self.keep_history:
                 self._record_one(tr, t)
             if f.reacquired[0] > tr.reacquired_noted:
@@ -561,6 +580,14 @@ class Pipeline:
         if confirmed and not tr.confirmed_noted:
             self._notice(t, "info", f"{f.name}-state filter: position fix confirmed by the next shot")
         tr.confirmed_noted = confirmed
+
+    def _has_target(self, target: int) -> bool:
+        return target == 0
+
+    @staticmethod
+    def _update_shot(f: ErrorStateFilter, z, lat, lon, alt, available, target: int):
+        """A laser shot through the measurement model of its target."""
+        return f.update(z, lat, lon, alt, available=available)
 
     def _status(self, tr: Track, t: float, lat, lon, alt, true_pos) -> None:
         f = tr.filt

@@ -380,7 +380,7 @@ enums["VORCAL_LOS_FLAGS"].bitmask = True
 VORCAL_LOS_FLAGS_VALID = 1
 enums["VORCAL_LOS_FLAGS"][1] = EnumEntry("VORCAL_LOS_FLAGS_VALID", """Both resolver angles are valid.""")
 VORCAL_LOS_FLAGS_TRACKING = 2
-enums["VORCAL_LOS_FLAGS"][2] = EnumEntry("VORCAL_LOS_FLAGS_TRACKING", """The laser is locked on the station reflector.""")
+enums["VORCAL_LOS_FLAGS"][2] = EnumEntry("VORCAL_LOS_FLAGS_TRACKING", """The laser is locked on the target's reflector.""")
 VORCAL_LOS_FLAGS_SIMULATED = 128
 enums["VORCAL_LOS_FLAGS"][128] = EnumEntry("VORCAL_LOS_FLAGS_SIMULATED", """Produced by a simulator, not a real sensor.""")
 VORCAL_LOS_FLAGS_ENUM_END = 129
@@ -6611,27 +6611,27 @@ MAVLINK_MSG_ID_HEARTBEAT = 0
 class MAVLink_vorcal_laser_range_message(MAVLink_message):
     """
     Slant range from the aircraft laser range-finder to the VOR
-    station.
+    station or a surveyed target.
     """
 
     id = MAVLINK_MSG_ID_VORCAL_LASER_RANGE
     msgname = "VORCAL_LASER_RANGE"
-    fieldnames = ["time_usec", "range_m", "strength", "flags"]
-    ordered_fieldnames = ["time_usec", "range_m", "strength", "flags"]
-    fieldtypes = ["uint64_t", "float", "float", "uint8_t"]
+    fieldnames = ["time_usec", "range_m", "strength", "flags", "target_id"]
+    ordered_fieldnames = ["time_usec", "range_m", "strength", "flags", "target_id"]
+    fieldtypes = ["uint64_t", "float", "float", "uint8_t", "uint8_t"]
     fielddisplays_by_name: Dict[str, str] = {"flags": "bitmask"}
     fieldenums_by_name: Dict[str, str] = {"flags": "VORCAL_LASER_FLAGS"}
     fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "range_m": "m"}
-    native_format = bytearray(b"<QffB")
-    orders = [0, 1, 2, 3]
-    lengths = [1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0]
+    native_format = bytearray(b"<QffBB")
+    orders = [0, 1, 2, 3, 4]
+    lengths = [1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0]
     crc_extra = 163
-    unpacker = struct.Struct("<QffB")
+    unpacker = struct.Struct("<QffBB")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, range_m: float, strength: float, flags: int):
+    def __init__(self, time_usec: int, range_m: float, strength: float, flags: int, target_id: int = 0):
         MAVLink_message.__init__(self, MAVLink_vorcal_laser_range_message.id, MAVLink_vorcal_laser_range_message.msgname)
         self._fieldnames = MAVLink_vorcal_laser_range_message.fieldnames
         self._instance_field = MAVLink_vorcal_laser_range_message.instance_field
@@ -6640,9 +6640,10 @@ class MAVLink_vorcal_laser_range_message(MAVLink_message):
         self.range_m = range_m
         self.strength = strength
         self.flags = flags
+        self.target_id = target_id
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.range_m, self.strength, self.flags), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.range_m, self.strength, self.flags, self.target_id), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -6658,22 +6659,22 @@ class MAVLink_vorcal_los_angles_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_VORCAL_LOS_ANGLES
     msgname = "VORCAL_LOS_ANGLES"
-    fieldnames = ["time_usec", "azimuth_rad", "elevation_rad", "flags"]
-    ordered_fieldnames = ["time_usec", "azimuth_rad", "elevation_rad", "flags"]
-    fieldtypes = ["uint64_t", "float", "float", "uint8_t"]
+    fieldnames = ["time_usec", "azimuth_rad", "elevation_rad", "flags", "target_id"]
+    ordered_fieldnames = ["time_usec", "azimuth_rad", "elevation_rad", "flags", "target_id"]
+    fieldtypes = ["uint64_t", "float", "float", "uint8_t", "uint8_t"]
     fielddisplays_by_name: Dict[str, str] = {"flags": "bitmask"}
     fieldenums_by_name: Dict[str, str] = {"flags": "VORCAL_LOS_FLAGS"}
     fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "azimuth_rad": "rad", "elevation_rad": "rad"}
-    native_format = bytearray(b"<QffB")
-    orders = [0, 1, 2, 3]
-    lengths = [1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0]
+    native_format = bytearray(b"<QffBB")
+    orders = [0, 1, 2, 3, 4]
+    lengths = [1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0]
     crc_extra = 42
-    unpacker = struct.Struct("<QffB")
+    unpacker = struct.Struct("<QffBB")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, azimuth_rad: float, elevation_rad: float, flags: int):
+    def __init__(self, time_usec: int, azimuth_rad: float, elevation_rad: float, flags: int, target_id: int = 0):
         MAVLink_message.__init__(self, MAVLink_vorcal_los_angles_message.id, MAVLink_vorcal_los_angles_message.msgname)
         self._fieldnames = MAVLink_vorcal_los_angles_message.fieldnames
         self._instance_field = MAVLink_vorcal_los_angles_message.instance_field
@@ -6682,9 +6683,10 @@ class MAVLink_vorcal_los_angles_message(MAVLink_message):
         self.azimuth_rad = azimuth_rad
         self.elevation_rad = elevation_rad
         self.flags = flags
+        self.target_id = target_id
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.azimuth_rad, self.elevation_rad, self.flags), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.azimuth_rad, self.elevation_rad, self.flags, self.target_id), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17590,31 +17592,35 @@ class MAVLink(object):
         m._header = MAVLink_header(msgId, incompat_flags, compat_flags, mlen, seq, srcSystem, srcComponent)
         return m
 
-    def vorcal_laser_range_encode(self, time_usec: int, range_m: float, strength: float, flags: int) -> MAVLink_vorcal_laser_range_message:
+    def vorcal_laser_range_encode(self, time_usec: int, range_m: float, strength: float, flags: int, target_id: int = 0) -> MAVLink_vorcal_laser_range_message:
         """
-        Slant range from the aircraft laser range-finder to the VOR station.
+        Slant range from the aircraft laser range-finder to the VOR station or
+        a surveyed target.
 
         time_usec                 : Aircraft time since boot at the measurement. [us] (type:uint64_t)
-        range_m                   : Slant range from the laser to the station reflector. [m] (type:float)
+        range_m                   : Slant range from the laser to the target's reflector. [m] (type:float)
         strength                  : Return strength, dimensionless, 0 (none) to 1 (saturated). (type:float)
         flags                     : Reading status bits (dimensionless). (type:uint8_t, values:VORCAL_LASER_FLAGS)
+        target_id                 : Target the laser is on: 0 the VOR station, 1.. the scenario's surveyed targets in order; senders without it mean the station (dimensionless). (type:uint8_t)
 
         """
-        return MAVLink_vorcal_laser_range_message(time_usec, range_m, strength, flags)
+        return MAVLink_vorcal_laser_range_message(time_usec, range_m, strength, flags, target_id)
 
-    def vorcal_laser_range_send(self, time_usec: int, range_m: float, strength: float, flags: int, force_mavlink1: bool = False) -> None:
+    def vorcal_laser_range_send(self, time_usec: int, range_m: float, strength: float, flags: int, target_id: int = 0, force_mavlink1: bool = False) -> None:
         """
-        Slant range from the aircraft laser range-finder to the VOR station.
+        Slant range from the aircraft laser range-finder to the VOR station or
+        a surveyed target.
 
         time_usec                 : Aircraft time since boot at the measurement. [us] (type:uint64_t)
-        range_m                   : Slant range from the laser to the station reflector. [m] (type:float)
+        range_m                   : Slant range from the laser to the target's reflector. [m] (type:float)
         strength                  : Return strength, dimensionless, 0 (none) to 1 (saturated). (type:float)
         flags                     : Reading status bits (dimensionless). (type:uint8_t, values:VORCAL_LASER_FLAGS)
+        target_id                 : Target the laser is on: 0 the VOR station, 1.. the scenario's surveyed targets in order; senders without it mean the station (dimensionless). (type:uint8_t)
 
         """
-        self.send(self.vorcal_laser_range_encode(time_usec, range_m, strength, flags), force_mavlink1=force_mavlink1)
+        self.send(self.vorcal_laser_range_encode(time_usec, range_m, strength, flags, target_id), force_mavlink1=force_mavlink1)
 
-    def vorcal_los_angles_encode(self, time_usec: int, azimuth_rad: float, elevation_rad: float, flags: int) -> MAVLink_vorcal_los_angles_message:
+    def vorcal_los_angles_encode(self, time_usec: int, azimuth_rad: float, elevation_rad: float, flags: int, target_id: int = 0) -> MAVLink_vorcal_los_angles_message:
         """
         Laser line-of-sight angles from the resolvers, relative to the
         aircraft body frame (FRD).
@@ -17623,11 +17629,12 @@ class MAVLink(object):
         azimuth_rad               : Line-of-sight azimuth from the body x-axis, positive to the right (clockwise seen from above). [rad] (type:float)
         elevation_rad             : Line-of-sight elevation above the body x-y plane, positive up; a station below the aircraft gives a negative value. [rad] (type:float)
         flags                     : Reading status bits (dimensionless). (type:uint8_t, values:VORCAL_LOS_FLAGS)
+        target_id                 : Target the resolvers point at, as in VORCAL_LASER_RANGE.target_id (dimensionless). (type:uint8_t)
 
         """
-        return MAVLink_vorcal_los_angles_message(time_usec, azimuth_rad, elevation_rad, flags)
+        return MAVLink_vorcal_los_angles_message(time_usec, azimuth_rad, elevation_rad, flags, target_id)
 
-    def vorcal_los_angles_send(self, time_usec: int, azimuth_rad: float, elevation_rad: float, flags: int, force_mavlink1: bool = False) -> None:
+    def vorcal_los_angles_send(self, time_usec: int, azimuth_rad: float, elevation_rad: float, flags: int, target_id: int = 0, force_mavlink1: bool = False) -> None:
         """
         Laser line-of-sight angles from the resolvers, relative to the
         aircraft body frame (FRD).
@@ -17636,9 +17643,10 @@ class MAVLink(object):
         azimuth_rad               : Line-of-sight azimuth from the body x-axis, positive to the right (clockwise seen from above). [rad] (type:float)
         elevation_rad             : Line-of-sight elevation above the body x-y plane, positive up; a station below the aircraft gives a negative value. [rad] (type:float)
         flags                     : Reading status bits (dimensionless). (type:uint8_t, values:VORCAL_LOS_FLAGS)
+        target_id                 : Target the resolvers point at, as in VORCAL_LASER_RANGE.target_id (dimensionless). (type:uint8_t)
 
         """
-        self.send(self.vorcal_los_angles_encode(time_usec, azimuth_rad, elevation_rad, flags), force_mavlink1=force_mavlink1)
+        self.send(self.vorcal_los_angles_encode(time_usec, azimuth_rad, elevation_rad, flags, target_id), force_mavlink1=force_mavlink1)
 
     def vorcal_vor_radial_encode(self, time_usec: int, radial_deg: float, ident: bytes, frequency_khz: int, signal_dbm: float, flags: int) -> MAVLink_vorcal_vor_radial_message:
         """

@@ -35,7 +35,7 @@
         <description>Both resolver angles are valid.</description>
       </entry>
       <entry value="2" name="VORCAL_LOS_FLAGS_TRACKING">
-        <description>The laser is locked on the station reflector.</description>
+        <description>The laser is locked on the target's reflector.</description>
       </entry>
       <entry value="128" name="VORCAL_LOS_FLAGS_SIMULATED">
         <description>Produced by a simulator, not a real sensor.</description>
@@ -77,11 +77,13 @@
   </enums>
   <messages>
     <message id="53000" name="VORCAL_LASER_RANGE">
-      <description>Slant range from the aircraft laser range-finder to the VOR station.</description>
+      <description>Slant range from the aircraft laser range-finder to the VOR station or a surveyed target.</description>
       <field type="uint64_t" name="time_usec" units="us">Aircraft time since boot at the measurement.</field>
-      <field type="float" name="range_m" units="m">Slant range from the laser to the station reflector.</field>
+      <field type="float" name="range_m" units="m">Slant range from the laser to the target's reflector.</field>
       <field type="float" name="strength">Return strength, dimensionless, 0 (none) to 1 (saturated).</field>
       <field type="uint8_t" name="flags" enum="VORCAL_LASER_FLAGS" display="bitmask">Reading status bits (dimensionless).</field>
+      <extensions/>
+      <field type="uint8_t" name="target_id">Target the laser is on: 0 the VOR station, 1.. the scenario's surveyed targets in order; senders without it mean the station (dimensionless).</field>
     </message>
     <message id="53001" name="VORCAL_LOS_ANGLES">
       <description>Laser line-of-sight angles from the resolvers, relative to the aircraft body frame (FRD).</description>
@@ -89,6 +91,8 @@
       <field type="float" name="azimuth_rad" units="rad">Line-of-sight azimuth from the body x-axis, positive to the right (clockwise seen from above).</field>
       <field type="float" name="elevation_rad" units="rad">Line-of-sight elevation above the body x-y plane, positive up; a station below the aircraft gives a negative value.</field>
       <field type="uint8_t" name="flags" enum="VORCAL_LOS_FLAGS" display="bitmask">Reading status bits (dimensionless).</field>
+      <extensions/>
+      <field type="uint8_t" name="target_id">Target the resolvers point at, as in VORCAL_LASER_RANGE.target_id (dimensionless).</field>
     </message>
     <message id="53002" name="VORCAL_VOR_RADIAL">
       <description>Radial measured by the aircraft VOR receiver.</description>
