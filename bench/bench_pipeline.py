@@ -1,6 +1,6 @@
 """Gateway benchmarks: offline throughput against pymavlink's own decode, and live latency.
 
-    python bench/bench_pipeline.py [--hours 1.0] [--live-seconds 60]
+    python bench/bench_pipeline.py [--hours 1.0] [--shots 200]
 
 Offline: a simulated sortie of ``--hours`` with every message at its realistic rate (ATTITUDE
 50 Hz, GLOBAL_POSITION_INT, ALTITUDE and SIM_STATE 10 Hz, VOR 5 Hz, HEARTBEAT and SYSTEM_TIME
@@ -85,8 +85,11 @@ class StampingGateway(Gateway):
         super()._handle(batch)
 
 
-def live(seconds: float) -> None:
-    s = config.load()
+def live_latency(shots: int, interval_s: float = 5.0, rate: float = 10.0) -> np.ndarray:
+    """Latency (ms) of each laser shot, first included: arrival at the receiver -> the status
+    event of the last filter it updated, published. A shot every ``interval_s`` of sortie time
+    keeps the run short; every other message comes at its usual rate."""
+    s = config.load(overrides={"sensors.measurement_interval_s": interval_s})
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sk:
         sk.bind(("127.0.0.1", 0))
         port = sk.getsockname()[1]
@@ -102,8 +105,10 @@ def live(seconds: float) -> None:
     gw.arrivals = {}
     gw.start()
     time.sleep(0.3)
+    duration = interval_s * (shots + 3)
     sim = subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"udpout:127.0.0.1:{port}",
-                            "--rate", "10", "--duration", str(seconds * 10)], stderr=subprocess.DEVNULL)
+                            "--rate", str(rate), "--duration", str(duration),
+                            "--set", f"sensors.measurement_interval_s={interval_s}"], stderr=subprocess.DEVNULL)
     sim.wait()
     time.sleep(1.0)
     gw.stop()
@@ -112,22 +117,24 @@ def live(seconds: float) -> None:
         stamps = done.get(t)
         if stamps and len(stamps) == len(gw.pipeline.tracks):
             lat.append(max(stamps) - arrived)
-    lat_ms = np.array(lat) * 1e3
-    print(f"live latency, laser arrival -> 3 filters updated: n={len(lat_ms)} "
-          f"median {np.median(lat_ms):.2f} ms, p99 {np.percentile(lat_ms, 99):.2f} ms, max {lat_ms.max():.2f} ms")
-    rest = lat_ms[1:]  # the first shot iterates the update from the 3 km prior
-    print(f"  after the first shot: median {np.median(rest):.2f} ms, p99 {np.percentile(rest, 99):.2f} ms; "
+    return np.array(lat) * 1e3
+
+
+def live(shots: int) -> None:
+    lat_ms = live_latency(shots)
+    print(f"live latency, laser arrival -> all filters' status published: n={len(lat_ms)} "
+          f"median {np.median(lat_ms):.2f} ms, p99 {np.percentile(lat_ms, 99):.2f} ms, max {lat_ms.max():.2f} ms, "
           f"first shot {lat_ms[0]:.2f} ms")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=1.0)
-    ap.add_argument("--live-seconds", type=float, default=60.0, help="wall seconds of 10x live sortie")
+    ap.add_argument("--shots", type=int, default=200, help="live laser shots (one every 5 s of sortie time)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         offline(args.hours, Path(d))
-    live(args.live_seconds)
+    live(args.shots)
 
 
 if __name__ == "__main__":

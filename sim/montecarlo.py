@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtri  # chi2.ppf(q, k) = chdtri(k, 1 - q), without importing scipy.stats
 
 from vorcal_link import analysis, kalman, model
 from vorcal_link.analysis import FilterResult
@@ -69,7 +69,7 @@ Chunks draw one after another from the same rng, so a seed gives one answer for 
 of runs."""
 
 Progress = Callable[[float, str], None]
-DIVERGED_NEES = float(chi2.ppf(1 - 1e-6, 2))
+DIVERGED_NEES = float(chdtri(2, 1e-6))
 
 
 @dataclass
@@ -163,7 +163,7 @@ class McResult:
 def nees_bounds(runs: int, dof: int, p: float = 0.99) -> tuple[float, float]:
     """Two-sided ``p`` bounds on the average of ``runs`` independent chi2(dof) values:
     N NEES_bar ~ chi2(N dof), so the bounds are chi2 quantiles over N."""
-    lo, hi = chi2.ppf([(1 - p) / 2, (1 + p) / 2], runs * dof)
+    lo, hi = chdtri(runs * dof, [(1 + p) / 2, (1 - p) / 2])
     return float(lo / runs), float(hi / runs)
 
 

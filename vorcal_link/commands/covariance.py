@@ -117,6 +117,6 @@ def plot_covariance(results: dict[str, analysis.FilterResult], path) -> None:
     for a in ax:
         a.grid(True, alpha=0.3)
         a.legend(fontsize=7, ncol=3)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.09, right=0.98, top=0.96, bottom=0.05, hspace=0.3)  # tight_layout: +0.4 s
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -193,7 +193,8 @@ def plot_montecarlo(results, path) -> None:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, ncol=3, loc="lower left")
     axes[-1, 0].set_xlabel("aircraft position from the station (bearing)")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08, right=0.98, top=1 - 0.35 / fig.get_figheight(), bottom=0.5 / fig.get_figheight(),
+                        hspace=0.35)  # fixed margins: tight_layout costs more than the plot
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
