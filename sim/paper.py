@@ -137,10 +137,12 @@ Result = tuple[dict[str, Any], dict[str, Any]]
 
 def nominal_scenario() -> Scenario:
     """The paper's Tables 1-4, as the shipped nominal scenario, with the paper's own filter
-    model (A11 as published, no Coriolis terms): the operational default is ``full``."""
+    model (A11 as published, no Coriolis terms) and reduced filters that turn dropped states
+    into noise, as a reduced-order filter of the paper's time would (the operational defaults
+    are ``full`` and ``consider``)."""
     from vorcal_link import config
 
-    return config.load(overrides={"filter.model": "paper"})
+    return config.load(overrides={"filter.model": "paper", "filter.reduced_treatment": "noise"})
 
 
 def sortie(s: Scenario) -> Trajectory:

@@ -234,11 +234,17 @@ def test_van_loan_expm_equals_the_power_series():
             np.testing.assert_allclose(Qd1, Qd[b], rtol=1e-12, atol=1e-24)
 
 
+SCEN_NOISE = Scenario().replace(**{"filter.reduced_treatment": "noise"})
+
+
 def test_reduced_phi_is_the_kept_block_of_the_full_phi():
     """The dropped Markov states are driven by noise alone (their rows of A are zero outside
     the diagonal), so A is block triangular and exp(A dt) restricted to the kept states is
-    exp(A_kk dt): a reduced filter's Phi is a sub-block of the full one."""
+    exp(A_kk dt): a reduced filter's Phi is a sub-block of the full one (``noise`` treatment;
+    a ``consider`` filter carries all 20 states)."""
     from vorcal_link.filters import DESIGNS, process_constants, process_model
+
+    S = SCEN_NOISE
 
     A = model.system_matrix(np.radians(60), 80.0, 60.0, 1.0, -0.8, S, "full")
     Phi_full, _ = model.discretize(A, model.process_noise_intensity(S), 1.0)

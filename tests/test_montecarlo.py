@@ -88,7 +88,8 @@ def assert_close_scaled(a, b, scale, rtol=1e-9):
 
 @pytest.mark.parametrize("name", ["20", "10"])
 def test_vectorised_linear_mc_equals_filterpy_loop(name):
-    s = S.replace(**{"orbit.circuits": 0.5, "sim.seed": 3})
+    # the reference is a plain reduced-order KalmanFilter: the noise treatment of dropped states
+    s = S.replace(**{"orbit.circuits": 0.5, "sim.seed": 3, "filter.reduced_treatment": "noise"})
     d = DESIGNS[name]
     traj, epochs, x, y = linear_draws(s, 4, seed=3)
     ref_prior, ref_post = filterpy_runs(s, traj, d, y)
@@ -154,7 +155,7 @@ CIRCUIT_EPOCHS = (5, 9, 14, 18)  # about 1/4, 1/2, 3/4 and 1 circuit
 def linear_mc():
     """400 runs, one circuit, the shipped defaults: truth model = filter model (full), so the
     20-state filter is the optimal filter and its claimed covariance is the truth; the 10-state
-    filter is not."""
+    filter is not optimal (a consider filter by default: its claim is still its true sigma)."""
     assert S.filter.model == S.truth.model == "full"
     s = S.replace(**{"orbit.circuits": 1.0, "sim.seed": 7})
     return mc.run_montecarlo(s, RUNS, "linear", [DESIGNS["20"], DESIGNS["10"]])
@@ -185,7 +186,11 @@ def test_mc_sigma_within_chi2_bounds_of_covariance(linear_mc):
     r20, r10 = linear_mc["20"], linear_mc["10"]
     # with the defaults (truth model = filter model), the 20-state filter's own covariance is the true one
     np.testing.assert_allclose(r20.cov_claimed_post_deg, r20.cov_true_post_deg, rtol=1e-6)
-    assert np.abs(r10.cov_claimed_post_deg / r10.cov_true_post_deg - 1).max() > 0.02  # 10-state: not
+    # the 10-state filter is not optimal (never below the 20-state's sigma, above it by the end of
+    # the circuit), but as a consider filter (the default) its claim is its true sigma
+    assert (r10.cov_true_post_deg >= r20.cov_true_post_deg * (1 - 1e-9)).all()
+    assert r10.cov_true_post_deg[-1] > 1.003 * r20.cov_true_post_deg[-1]
+    np.testing.assert_allclose(r10.cov_claimed_post_deg, r10.cov_true_post_deg, rtol=1e-6)
     checks = sigma_checks(r20, "claimed") + sigma_checks(r10, "true")
     p = 1 - 0.01 / sum(len(sig) for _, sig in checks)  # Bonferroni: the whole family at 99 %
     for samples, sigma in checks:

@@ -45,7 +45,7 @@ def test_a_scenario_defines_filters_by_name(tmp_path):
     assert mine.keep == model.STATES[:7] + ("na_N", "sa_N")  # INS always, the model's order
     assert (mine.treatment, mine.noise_scale) == ("consider", 1.0)
     assert (wide.treatment, wide.noise_scale) == (None, 2.5)
-    assert treatment(s, wide) == s.filter.reduced_treatment == "noise"
+    assert treatment(s, wide) == s.filter.reduced_treatment == "consider"
     assert [d.name for d in parse_filters("wide,20,mine", s)] == ["wide", "20", "mine"]
     # --set reaches them as filters.NAME.key, and can create one
     s2 = config.load(p, config.parse_set_options(['filters.wide.treatment="drop"', 'filters.new.keep=["dR"]']))

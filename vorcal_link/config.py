@@ -136,10 +136,11 @@ class FilterConfig:
     A11 as published (``vorcal paper`` uses it to reproduce the paper)."""
     constant_transition: bool = False
     """Use one transition matrix for the whole sortie, built with zero velocity (§6 f)."""
-    reduced_treatment: str = "noise"
-    """How reduced filters handle dropped states: noise (added process and measurement
-    noise), consider (Schmidt: carried in the covariance, never updated) or drop (ignored).
-    A filter defined in [filters.NAME] may choose its own."""
+    reduced_treatment: str = "consider"
+    """How reduced filters handle dropped states: consider (Schmidt: carried in the covariance,
+    never updated; the default, because its claimed sigma is its true one on sorties of any
+    length), noise (added process and measurement noise; over 10 circuits the 10-state filter
+    then claims 0.66 of its true sigma) or drop (ignored)."""
     gate_probability: float = 0.9999
     """Innovation gate: chi-square probability per measurement component (0 turns it off)."""
     added_noise_horizon_s: float = 600.0
