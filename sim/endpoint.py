@@ -11,6 +11,7 @@ Streams (aircraft time since boot on every message):
     VORCAL_LOS_ANGLES        with each laser shot, resolver angles in the body frame
                              (both with target_id: 0 the station, 1.. the [[targets]])
     VORCAL_VOR_RADIAL        station.receiver_rate_hz (default 5 Hz)
+    GPS_RAW_INT              gnss.rate_hz with gnss.enabled (spoofer, jammer: sim.gnss)
 
 With ``vor_source="asv-sdr"`` the VOR receiver is an asv-soft SDR payload instead (component
 ``PAYLOAD_COMPONENT``): a 1 Hz HEARTBEAT of type 251 in VOR mode (custom_mode 13137), and an
@@ -33,7 +34,7 @@ import numpy as np
 from vorcal_link import model
 from vorcal_link.config import Scenario
 
-from . import sensors
+from . import gnss, sensors
 from .sortie import simulate, vor_samples
 from .trajectory import generate
 from .truth import indicated_position
@@ -95,6 +96,15 @@ def sortie_streams(s: Scenario, duration: float | None = None, seed: int | None 
         tm[keep], data.range_m[0][keep], data.body_az[0][keep], data.body_el[0][keep], data.outlier[0][keep],
         target[keep], strict=True)))
 
+    # the GNSS receiver (gnss.enabled), through the spoofer and jammer of sim.gnss
+    if getattr(data, "gnss_epochs", None) is not None:
+        tg = data.traj.t[data.gnss_epochs]
+        vel = data.gnss_vel[0] if data.gnss_vel is not None else None
+        rep = gnss.reported_fixes(s, tg, data.gnss_lat[0], data.gnss_lon[0], data.gnss_alt[0], vel)
+        keep = tg <= t_end
+        cols = [c[keep] if c is not None else [None] * int(keep.sum()) for c in rep]
+        streams.append((Emission(t, "GNSS", vals) for t, *vals in zip(tg[keep], *cols, strict=True)))
+
     # the VOR receiver
     tv, _, radial = vor_samples(s, data.traj, rng)
     keep = tv <= t_end
@@ -141,6 +151,8 @@ def encode(mav, e: Emission, s: Scenario, t_unix0: float) -> list:
             mav.vorcal_laser_range_encode(us, float(r), 0.3 if outlier else 0.9, flags, int(target)),
             mav.vorcal_los_angles_encode(us, float(a), float(el), flags, int(target)),
         ]
+    if e.kind == "GNSS":
+        return [gnss.gps_raw_int(mav, s, us, *e.values)]
     if e.kind == "VOR":
         radial = e.values[0]
         ident = s.station.ident.encode()[:4]

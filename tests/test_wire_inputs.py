@@ -48,3 +48,106 @@ def test_shots_on_a_target_the_scenario_lacks_or_mixed_targets_are_dropped(mod):
     texts = {text: n for (_, text), n in p.notice_counts.items()}
     assert texts["laser shots on target 9 dropped: the scenario has no such target"] == 1
     assert texts["laser shots on target -1 dropped: range and angles of one instant name different targets"] == 1
+
+
+# ------------------------------------------------------------------------------------ GNSS
+
+
+def _with_gnss(mod, s, seed=3, jam=None):
+    """The sortie plus a 1 Hz GPS_RAW_INT made here from the simulator's truth (SIM_STATE):
+    truth + 2.5 m white noise, through sim.gnss's spoofer and jammer (``faults`` of ``s``)."""
+    import numpy as np
+
+    from sim import gnss as simgnss
+
+    rng = np.random.default_rng(seed)
+    mav = mod.MAVLink(None, srcSystem=1, srcComponent=1)
+    out, t0 = [], None
+    for m in _sortie_messages(mod, s):
+        out.append(m)
+        if m.get_type() == "GLOBAL_POSITION_INT":
+            t_boot = m.time_boot_ms / 1e3
+            t0 = t_boot if t0 is None else t0
+            last_pos = m
+        if m.get_type() == "SIM_STATE" and round((last_pos.time_boot_ms / 1e3 - t0) * 10) % 10 == 0:
+            t = last_pos.time_boot_ms / 1e3 - t0
+            lat, lon = np.radians(m.lat_int * 1e-7), np.radians(m.lon_int * 1e-7)
+            n, e = rng.normal(0.0, 2.5, 2)
+            lat += n / 6.36e6
+            lon += e / (6.39e6 * np.cos(lat))
+            la, lo, al, _, _, fix = simgnss.reported_fixes(s, np.array([t]), np.array([lat]), np.array([lon]),
+                                                            np.array([m.alt]), None)
+            msg = simgnss.gps_raw_int(mav, s, last_pos.time_boot_ms * 1000, la[0], lo[0], al[0], None, None,
+                                      int(fix[0]))
+            out.append(mod.MAVLink(None).decode(bytearray(msg.pack(mav))))
+    return out
+
+
+SPOOF = config.load(overrides={"orbit.circuits": 1.2, "faults.gnss_spoof_m": 200.0,
+                               "faults.gnss_spoof_start_s": 300.0, "faults.gnss_spoof_ramp_s": 300.0})
+
+
+def test_spoof_detected_within_three_shots_of_exceeding_three_sigma(mod):
+
+    from sim import gnss as simgnss
+
+    p = Pipeline(SPOOF)
+    events = []
+    msgs = _with_gnss(mod, SPOOF)
+    for i in range(0, len(msgs), 200):
+        events += p.feed_many(msgs[i:i + 200])
+    info = p.integrity.info
+    assert info.state == "excluded" and info.detected_t is not None
+    assert info.fixes > 600
+    # when did the pull first exceed 3 sigma (east, the pull's direction) of the laser-INS solution?
+    t0 = p.t_first
+    status = [(e["t"], e["sigma_east_m"]) for e in events if e["type"] == "filter_status" and e["filter"] == "20"]
+    over = [t for t, sig in status if simgnss.spoof_offset(SPOOF, t - t0)[1] > 3 * sig]
+    assert over, "the pull never exceeded 3 sigma"
+    shots = SPOOF.sensors.measurement_interval_s
+    delay = info.detected_t - over[0]
+    assert delay <= 3 * shots, f"detected {delay:.0f} s after the pull exceeded 3 sigma"
+    assert info.detection_delay_s == info.detected_t - (t0 + 300.0)
+    texts = [e["text"] for e in events if e["type"] == "notice"]
+    assert any("GNSS excluded from every filter" in t and "after the simulated spoof started" in t for t in texts)
+    # said where the user looks: the dashboard panel, the live status line's source, the report
+    from types import SimpleNamespace
+
+    from tui.widgets import aiding_text
+    from vorcal_link.process import gnss_lines
+
+    summary = p.gnss_summary()
+    assert summary["state"] == "excluded" and summary["source"] == "GPS_RAW_INT 1/1"
+    panel = aiding_text(SimpleNamespace(laser_target=p.target_name(p.current_target), vor_source="vorcal receiver",
+                                        gnss=summary)).plain
+    assert "laser on VOR station" in panel and "GNSS standalone EXCLUDED: spoof detected" in panel
+    assert f"detected {info.detection_delay_s:.0f} s after the simulated spoof began" in panel
+    report = " ".join(gnss_lines(summary, p.vor_sources))
+    assert "GNSS was excluded from every filter" in report and f"{info.detection_delay_s:.0f} s after" in report
+    print(f"spoof: exceeded 3 sigma {over[0] - t0:.0f} s, detected {info.detected_t - t0:.0f} s into the sortie "
+          f"({info.detection_delay_s:.0f} s after its start, {delay:+.0f} s after 3 sigma)")
+
+
+def test_honest_gnss_is_not_excluded(mod):
+    """No spoof: the same sortie's fixes pass (at 1e-3 false alarms per fix, about one of the
+    ~700 may fail alone; three in a row would need 1e-9)."""
+    s = config.load(overrides={"orbit.circuits": 1.2})
+    p = Pipeline(s)
+    msgs = _with_gnss(mod, s)
+    for i in range(0, len(msgs), 200):
+        p.feed_many(msgs[i:i + 200])
+    info = p.integrity.info
+    assert info.state == "ok" and info.detected_t is None
+    assert info.fixes > 600 and info.rejected <= 3 and info.used >= info.fixes - 40  # ~30 s unchecked at first
+
+
+def test_jammer_reported_as_gnss_lost(mod):
+    s = config.load(overrides={"orbit.circuits": 0.3, "faults.gnss_jam_s": [100.0, 140.0]})
+    p = Pipeline(s)
+    msgs = _with_gnss(mod, s)
+    for i in range(0, len(msgs), 200):
+        p.feed_many(msgs[i:i + 200])
+    texts = [t for (_, t) in p.notice_counts]
+    assert sum(t.startswith("GNSS lost: no fix for") for t in texts) == 1
+    assert sum(t.startswith("GNSS fix back after 4") for t in texts) == 1  # 40 s of jamming
+    assert p.integrity.info.state == "ok"  # back after the jammer, nothing excluded

@@ -221,6 +221,27 @@ class LinkPanel(Static):
         self.update(t)
 
 
+GNSS_STYLES = {"ok": "green", "unchecked": "yellow", "suspect": "yellow", "lost": "bold red",
+               "excluded": "bold red"}
+
+
+def aiding_text(snap: Snapshot) -> Text:
+    """What the laser is on, where the radials come from, and the GNSS state (display only)."""
+    t = Text()
+    if snap.laser_target or snap.vor_source:
+        t.append_text(Text.assemble(("laser on ", "dim"), snap.laser_target or DASH,
+                                    ("   VOR ", "dim"), snap.vor_source or DASH, "\n"))
+    g = snap.gnss
+    if g:
+        state = "EXCLUDED: spoof detected" if g["state"] == "excluded" else g["state"]
+        used = ", ".join(g["used_by"]) or "no filter"
+        t.append_text(Text.assemble(("GNSS ", "dim"), f"{g['grade']} ", (state, GNSS_STYLES.get(g["state"], "")),
+                                    ("   used by ", "dim"), used if g["state"] != "excluded" else "none", "\n"))
+        if g.get("detection_delay_s") is not None:
+            t.append(f"  detected {g['detection_delay_s']:.0f} s after the simulated spoof began\n", style="red")
+    return t
+
+
 class SortiePanel(Static):
     """Sortie progress and what the dashboard is doing (paused, recording, finished)."""
 
@@ -235,6 +256,7 @@ class SortiePanel(Static):
             ("elapsed  ", "dim"), clock(snap.elapsed_s), ("   msgs ", "dim"), f"{snap.messages:,}\n",
             ("bins     ", "dim"), f"{filled} of {bins_total} ({filter_label(selected)})\n",
         )
+        t.append_text(aiding_text(snap))
         if snap.paused:
             t.append("PAUSED: press p to resume\n", style="bold yellow")
         if snap.recording:

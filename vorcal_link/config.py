@@ -165,6 +165,16 @@ class FaultConfig:
     outlier_fraction: float = 0.0
     outlier_short_m: float = 300.0
     """Laser returns from an object near the station: short by this much."""
+    gnss_spoof_m: float = 0.0
+    """A spoofer drags the simulated GNSS fix this far off the truth (0: no spoofer)."""
+    gnss_spoof_start_s: float = 600.0
+    """Sortie time at which the spoofer starts pulling."""
+    gnss_spoof_ramp_s: float = 300.0
+    """How long the pull takes to reach ``gnss_spoof_m`` (a smooth S-curve), then held."""
+    gnss_spoof_bearing_deg: float = 90.0
+    """Direction the fix is dragged in (true, 90 = east)."""
+    gnss_jam_s: list[float] = field(default_factory=list)
+    """[start, end] s of sortie time a jammer denies GNSS: the receiver reports no fix."""
 
 
 @dataclass
@@ -355,6 +365,11 @@ def validate(s: Scenario) -> None:
         raise ConfigError("filter.gate_probability: must lie in [0, 1)")
     if not 0.0 <= s.faults.outlier_fraction <= 1.0:
         raise ConfigError("faults.outlier_fraction: must lie in [0, 1]")
+    if s.faults.gnss_spoof_m < 0 or s.faults.gnss_spoof_ramp_s <= 0:
+        raise ConfigError("faults.gnss_spoof_m must not be negative and faults.gnss_spoof_ramp_s must be positive")
+    jam = s.faults.gnss_jam_s
+    if len(jam) % 2 or any(b < a for a, b in zip(jam[::2], jam[1::2], strict=True)):
+        raise ConfigError("faults.gnss_jam_s: expected [start, end, ...] pairs with end >= start")
     if s.orbit.altitude_m < 0:
         raise ConfigError(f"orbit.altitude_m: must not be negative, got {s.orbit.altitude_m}")
     if len(s.station.harmonics_deg) != len(s.station.harmonic_phases_deg):

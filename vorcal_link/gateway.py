@@ -74,6 +74,9 @@ class Snapshot:
     done: bool
     error: str | None
     track_ne: list[tuple[float, float]] = field(default_factory=list)
+    gnss: dict | None = None  # GNSS state (integrity.GnssState.as_dict), None if no GNSS seen
+    laser_target: str | None = None  # what the last laser shot was on
+    vor_source: str | None = None  # which VOR receiver the profile comes from
 
 
 class Gateway:
@@ -83,11 +86,13 @@ class Gateway:
                  signing: link.SigningConfig | None = None, record: str | Path | None = None,
                  tlog: str | Path | None = None, forward: str | None = None, keep_history: bool = False,
                  truth_profile: Callable[[Any], Any] | None = None, salvage: bool = False,
-                 replay_rate: float | None = None, on_event: Callable[[dict], None] | None = None):
+                 replay_rate: float | None = None, on_event: Callable[[dict], None] | None = None,
+                 gnss_global_source: tuple[int, int] | None = None):
         self.s, self.url = s, url
         self.spec = link.parse_connection(url)
         self.signing = signing
-        self.pipeline = Pipeline(s, designs, keep_history=keep_history, truth_profile=truth_profile)
+        self.pipeline = Pipeline(s, designs, keep_history=keep_history, truth_profile=truth_profile,
+                                 gnss_global_source=gnss_global_source)
         self.salvage = salvage
         self.replay_rate = replay_rate
         self.on_event = on_event
@@ -380,6 +385,8 @@ class Gateway:
                 link=self._link_stats(),
                 notices=list(self._notices), messages=p.message_count, paused=self.paused,
                 recording=self.recording, done=self.done, error=self.error, track_ne=list(self._track),
+                gnss=p.gnss_summary(), laser_target=p.target_name(p.current_target),
+                vor_source=", ".join(p.vor_sources) or None,
             )
 
 

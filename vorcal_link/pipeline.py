@@ -34,11 +34,12 @@ from typing import Any
 
 import numpy as np
 
-from . import asv_sdr, attitude, calibration, geometry, model
+from . import asv_sdr, attitude, calibration, geometry, gnss, model
 from .analysis import cal_sigma_deg
 from .config import Scenario
 from .estimator import REACQUIRE_AFTER, ErrorStateFilter, system_matrix_for
 from .filters import DESIGNS, FilterDesign
+from .integrity import GnssIntegrity
 from .smoother import History, Rows
 
 INS_WINDOW_S = 120.0
@@ -60,6 +61,7 @@ MAX_PENDING = 256
 """Laser shots waiting for their pair or for INS coverage; beyond that the newest are dropped."""
 UNPLACED_MAX = 200  # UNIX-stamped records kept while no SYSTEM_TIME has mapped the clock yet
 CLOCK_STEP_S = 1.0  # a SYSTEM_TIME mapping that moves more than this is reported
+MAX_GNSS_QUEUE = 600  # GNSS fixes waiting for INS coverage (10 minutes at 1 Hz)
 
 
 def _interp(ts: deque, vs: deque, t: float) -> Any:
@@ -249,7 +251,7 @@ class Pipeline:
     """Feed decoded MAVLink messages in; read events, profiles and status out."""
 
     def __init__(self, s: Scenario, designs: list[FilterDesign] | None = None, keep_history: bool = False,
-                 truth_profile: Any = None):
+                 truth_profile: Any = None, gnss_global_source: tuple[int, int] | None = None):
         self.s = s
         self.station = model.Station.from_scenario(s)
         self.ins = InsBuffer()
@@ -285,6 +287,12 @@ class Pipeline:
         self.unplaced: deque[tuple[int, float]] = deque(maxlen=UNPLACED_MAX)  # (unix us, radial)
         self.vor_sources: dict[str, int] = {}  # "vorcal receiver" / "asv-sdr payload" -> samples
         self.payload_mode: dict[tuple[int, int], str] = {}  # asv-soft payloads seen -> their mode
+        # GNSS: fixes wait in time order like VOR samples; one source is used (the first seen)
+        self.gnss_global_source = gnss_global_source  # GLOBAL_POSITION_INT from here is GNSS
+        self.gnss_queue: deque[gnss.GnssFix] = deque()
+        self.gnss_source: tuple | None = None
+        self.integrity = GnssIntegrity(s)
+        self.current_target: int | None = None  # target of the last laser shot used
 
     # ------------------------------------------------------------------ input
 
@@ -305,6 +313,9 @@ class Pipeline:
         return out
 
     def _on_position(self, m: Any) -> None:
+        if self.gnss_global_source is not None and (m.get_srcSystem(), m.get_srcComponent()) == self.gnss_global_source:
+            self._queue_gnss(gnss.from_global_position_int(m), m)
+            return
         t = m.time_boot_ms / 1e3
         self.ins.add_position(t, math.radians(m.lat * 1e-7), math.radians(m.lon * 1e-7), m.alt / 1e3,
                               m.vx / 100.0, m.vy / 100.0)
@@ -388,6 +399,33 @@ class Pipeline:
                 self._notice(self.t_last, "info", f"asv-soft SDR payload {src[0]}/{src[1]} in {mode} mode")
             self.payload_mode[src] = mode
 
+    def _on_gps_raw(self, m: Any) -> None:
+        self._queue_gnss(gnss.from_gps_raw_int(m, self.unix_offset_us), m)
+
+    def _on_gps_input(self, m: Any) -> None:
+        self._queue_gnss(gnss.from_gps_input(m, self.unix_offset_us), m)
+
+    def _queue_gnss(self, fix: gnss.GnssFix | None, m: Any) -> None:
+        """Queue a fix in time order; only the first GNSS source seen is used (two receivers
+        would count one position twice), the others are reported once."""
+        key = (fix.source if fix else m.get_type(), m.get_srcSystem(), m.get_srcComponent())
+        if self.gnss_source is None and fix is not None:
+            self.gnss_source = key
+        if key != self.gnss_source:
+            if fix is not None:
+                self._notice(self.t_last, "info", f"GNSS from {key[0]} {key[1]}/{key[2]} ignored: "
+                                                  f"{self.gnss_source[0]} is already used")
+            return
+        if fix is None or (self.t_filter is not None and fix.t < self.t_filter):
+            return
+        q = self.gnss_queue
+        if not q or fix.t >= q[-1].t:
+            q.append(fix)
+        else:
+            q.insert(bisect.bisect_right([f.t for f in q], fix.t), fix)
+        if len(q) > MAX_GNSS_QUEUE:
+            q.pop()
+
     def _on_asv_vor(self, m: Any) -> None:
         """An asv-soft VOR record: its azimuth is the radial FROM the station (what a VOR
         receiver indicates), stamped in UNIX time."""
@@ -395,6 +433,8 @@ class Pipeline:
             self.unplaced.append((int(m.time_unix_usec), float(m.azimuth)))
             return
         self._queue_vor((int(m.time_unix_usec) - self.unix_offset_us) / 1e6, float(m.azimuth), "asv-sdr payload")
+        if m.gnss_fix_type >= gnss.FIX_2D:
+            self._queue_gnss(gnss.from_asv_record(m, self.unix_offset_us), m)
 
     def _on_sim_state(self, m: Any) -> None:
         lat = m.lat_int * 1e-7 if getattr(m, "lat_int", 0) else m.lat
@@ -406,6 +446,8 @@ class Pipeline:
     def _clock(self, t: float) -> None:
         if self.t_first is None:
             self.t_first = t
+            if self.s.faults.gnss_spoof_m > 0:  # a simulated spoof: its start on this clock
+                self.integrity.info.spoof_start_t = t + self.s.faults.gnss_spoof_start_s
         self.t_last = max(self.t_last, t)  # a late position does not turn the clock back
 
     def restart_clock(self) -> None:
@@ -441,11 +483,14 @@ class Pipeline:
         while True:
             t_meas = self._next_measurement(until + EXTRAPOLATE_S)
             t_vor = self.vor_queue[0][0] if self.vor_queue else math.inf
+            t_gnss = self.gnss_queue[0].t if self.gnss_queue else math.inf
             t_step = (math.floor(self.t_filter / step + 1e-9) + 1) * step
-            t_next = min(t_meas[0] if t_meas else math.inf, t_vor, t_step)
+            t_next = min(t_meas[0] if t_meas else math.inf, t_vor, t_gnss, t_step)
             if t_next > until and not (t_meas and t_meas[0] == t_next):
                 break
-            if t_vor == t_next and t_vor <= until:
+            if t_gnss == t_next and t_gnss <= until:
+                self._process_gnss(self.gnss_queue.popleft())
+            elif t_vor == t_next and t_vor <= until:
                 horizon = min(t_meas[0] if t_meas else math.inf, t_step, until)
                 batch = []
                 while self.vor_queue and self.vor_queue[0][0] <= horizon:
@@ -459,6 +504,9 @@ class Pipeline:
             else:
                 self._propagate_to(t_step)
         self._check_outage(until)
+        text = self.integrity.tick(until)
+        if text:
+            self._notice(until, "warning", text)
 
     def _next_measurement(self, until: float):
         """Earliest complete (or overdue) laser measurement the INS covers, not yet consumed."""
@@ -538,6 +586,7 @@ class Pipeline:
             else:
                 self.notice_counts[key] += 1
             return
+        self.current_target = target
         lat, lon, alt, _, _ = self.ins.position_at(t)
         roll, pitch, yaw = self.ins.attitude_at(t)
         z = np.full(3, np.nan)
@@ -580,6 +629,48 @@ class Pipeline:
         if confirmed and not tr.confirmed_noted:
             self._notice(t, "info", f"{f.name}-state filter: position fix confirmed by the next shot")
         tr.confirmed_noted = confirmed
+
+    def _process_gnss(self, fix: gnss.GnssFix) -> None:
+        """Check a fix against the laser-only reference filter (:mod:`vorcal_link.integrity`),
+        its estimate at the last filter instant carried to the fix by the velocity error."""
+        ref = self.reference.filt
+        dt = max(fix.t - self.t_filter, 0.0)
+        x = np.array(ref.full_state()[0], float)
+        x[0:2] += x[2:4] * dt
+        P = position_covariance_after(ref.P, np.array([dt]))[0]
+        lat, lon, alt, _, _ = self.ins.position_at(fix.t)
+        use, notice = self.integrity.check(fix, x, P, bool(ref.confirmed[0]), lat, lon, alt)
+        if notice:
+            self._notice(fix.t, *notice)
+        if use:
+            self._gnss_update(fix, lat, lon, alt)
+
+    @property
+    def reference(self) -> Track:
+        """The filter GNSS is checked against: the first one that does not use GNSS."""
+        return next(iter(self.tracks.values()))
+
+    def _gnss_update(self, fix: gnss.GnssFix, lat: float, lon: float, alt: float) -> None:
+        """A fix that passed the integrity check, for the filters that use GNSS (none of the
+        laser designs does)."""
+
+    def gnss_summary(self) -> dict | None:
+        """GNSS state for displays and reports; None when no GNSS message has been seen."""
+        if self.gnss_source is None:
+            return None
+        d = self.integrity.info.as_dict()
+        d["source"] = f"{self.gnss_source[0]} {self.gnss_source[1]}/{self.gnss_source[2]}"
+        d["used_by"] = [n for n, tr in self.tracks.items() if self._uses_gnss(tr)]
+        return d
+
+    @staticmethod
+    def _uses_gnss(tr: Track) -> bool:
+        return False  # none of the laser designs fuses GNSS
+
+    def target_name(self, target: int | None) -> str | None:
+        if target is None:
+            return None
+        return "VOR station" if target == 0 else f"target {target}"
 
     def _has_target(self, target: int) -> bool:
         return target == 0
@@ -754,4 +845,6 @@ PIPELINE_HANDLERS = {
     "SYSTEM_TIME": Pipeline._on_system_time,
     "HEARTBEAT": Pipeline._on_heartbeat,
     asv_sdr.RECORD_VOR: Pipeline._on_asv_vor,
+    "GPS_RAW_INT": Pipeline._on_gps_raw,
+    "GPS_INPUT": Pipeline._on_gps_input,
 }

@@ -23,7 +23,8 @@ def summarise(pipeline: Pipeline, smoothed: bool) -> dict:
                  "messages": pipeline.message_count, "circuits": pipeline.circuits,
                  "elapsed_s": pipeline.elapsed_s, "bin_deg": s.calibration.bin_deg,
                  "filter_model": s.filter.model, "reduced_treatment": s.filter.reduced_treatment, "filters": {},
-                 "notices": [{"level": lv, "text": tx, "count": n} for (lv, tx), n in pipeline.notice_counts.items()]}
+                 "notices": [{"level": lv, "text": tx, "count": n} for (lv, tx), n in pipeline.notice_counts.items()],
+                 "vor_sources": dict(pipeline.vor_sources), "gnss": pipeline.gnss_summary()}
     for name, table in filtered.items():
         tr = pipeline.tracks[name]
         entry: dict = {"states": list(tr.filt.design.keep), "profile": table}
@@ -68,11 +69,29 @@ def write_report(pipeline: Pipeline, out: Path, smoothed: bool = True) -> Path:
     return path
 
 
+def gnss_lines(g: dict | None, vor_sources: dict) -> list[str]:
+    """The report's sentences on the VOR source and GNSS: used, excluded, lost, and when."""
+    out = []
+    if vor_sources:
+        out += [f"VOR radials from: {', '.join(f'{k} ({v})' for k, v in vor_sources.items())}.", ""]
+    if not g:
+        return out
+    line = (f"GNSS ({g['source']}, grade {g['grade']}): {g['state']}; {g['fixes']} fixes, {g['used']} passed the "
+            f"integrity check, {g['rejected']} failed it; fused by {', '.join(g['used_by']) or 'no filter'}.")
+    if g.get("detected_t") is not None:
+        line += " **GNSS was excluded from every filter**: it disagreed with laser + INS"
+        if g.get("detection_delay_s") is not None:
+            line += f", {g['detection_delay_s']:.0f} s after the simulated spoof started"
+        line += "."
+    return out + [line, ""]
+
+
 def markdown(doc: dict) -> str:
     lines = [f"# VOR calibration: {doc['station']}", "",
              f"{doc['messages']} messages, {doc['elapsed_s']:.0f} s, {doc['circuits']:.2f} circuits, "
              f"declination {doc['declination_deg']:+.1f} deg, bins of {doc['bin_deg']:g} deg.", "",
              model_sentence(doc.get("filter_model", "full"), doc.get("reduced_treatment", "noise")), "",
+             *gnss_lines(doc.get("gnss"), doc.get("vor_sources") or {}),
              "## Filter comparison", ""]
     rows = []
     for name, f in doc["filters"].items():

@@ -68,6 +68,26 @@ def add_source_options(p: argparse.ArgumentParser, what: str = "") -> None:
     add_scenario_options(p)
     add_filter_option(p)
     p.add_argument("--record", metavar="FILE.mcap", help="record everything to MCAP (flushed twice a second)")
+    add_gnss_option(p)
+
+
+def add_gnss_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--gnss-from-global-position", metavar="SYS/COMP",
+                   help="take GLOBAL_POSITION_INT from this source as GNSS fixes, not as INS (a separate "
+                        "receiver); GPS_RAW_INT and GPS_INPUT are always GNSS")
+
+
+def gnss_source_from(args: argparse.Namespace) -> tuple[int, int] | None:
+    from ..errors import UsageError
+    from ..gnss import parse_source
+
+    text = getattr(args, "gnss_from_global_position", None)
+    if not text:
+        return None
+    try:
+        return parse_source(text)
+    except ValueError as exc:
+        raise UsageError(f"--gnss-from-global-position: {exc}") from None
 
 
 LOG_SUFFIXES = (".tlog", ".mcap")

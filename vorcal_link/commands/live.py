@@ -37,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
             out.flush()
 
     gw = Gateway(s, args.connect, designs=common.designs_from(args, s), signing=common.signing_from(args),
+                 gnss_global_source=common.gnss_source_from(args),
                  record=args.record, tlog=args.tlog, forward=args.forward, on_event=emit if args.json else None)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -74,6 +75,10 @@ def status_line(gw: Gateway) -> str:
     if snap.link is not None:
         rej = sum(snap.link.rejects.values())
         parts.append(f"loss={snap.link.loss_fraction:.1%} rejects={rej}")
+    if snap.gnss:
+        parts.append(f"gnss={snap.gnss['state'].upper() if snap.gnss['state'] == 'excluded' else snap.gnss['state']}")
+    if snap.laser_target and snap.laser_target != "VOR station":
+        parts.append(f"laser={snap.laser_target.replace(' ', '')}")
     if snap.recording:
         parts.append("rec")
     return "  ".join(parts)

@@ -18,6 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("log", metavar="FILE", help="a .tlog or .mcap recording")
     common.add_scenario_options(p)
     common.add_filter_option(p)
+    common.add_gnss_option(p)
     p.add_argument("--out", metavar="DIR", help="report directory (default: <log name>-report)")
     p.add_argument("--salvage", action="store_true", help="recover every complete record of a damaged log")
     p.add_argument("--truth", action="store_true",
@@ -36,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
             return station_error_deg(bearing, s)
 
     gw = Gateway(s, args.log, designs=common.designs_from(args, s), keep_history=True, salvage=args.salvage,
+                 gnss_global_source=common.gnss_source_from(args),
                  truth_profile=truth)
     common.status(f"processing {args.log} ...")
     try:
