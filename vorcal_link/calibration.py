@@ -132,3 +132,33 @@ def tolerance_check(fit: HarmonicFit, table: dict[str, np.ndarray], tol: Calibra
         k: {"value_deg": v, "limit_deg": lim, "pass": bool(np.isfinite(v) and v <= lim)}
         for k, (v, lim) in checks.items()
     }
+
+
+def harmonic_fit_sigma(bearing_deg, sigma_deg, fit: HarmonicFit) -> dict:
+    """Upper bounds on the standard deviations of ``fit``'s alignment and k-cycle amplitudes.
+
+    The unweighted fit is linear in the bin errors, c = L e with L the pseudo-inverse of the
+    design matrix. The bins share the filter's position error, so their errors are correlated
+    in ways the profile does not record; whatever the correlation,
+    std(sum_i L_i e_i) <= sum_i |L_i| sigma_i (Minkowski), with equality when they are fully
+    correlated. An amplitude A = hypot(a, b) moves to first order by (a da + b db) / A, bounded
+    the same way by (|a| s_a + |b| s_b) / A, which is at most hypot(s_a, s_b), used when A ~ 0.
+    """
+    psi = np.radians(np.asarray(bearing_deg, float))
+    sig = np.asarray(sigma_deg, float)
+    ok = np.isfinite(sig)
+    psi, sig = psi[ok], sig[ok]
+    cols = [np.ones_like(psi)]
+    for k in HARMONICS:
+        cols += [np.cos(k * psi), np.sin(k * psi)]
+    L = np.linalg.pinv(np.stack(cols, axis=1))
+    bound = np.abs(L) @ sig
+    amps = {}
+    for i, k in enumerate(HARMONICS):
+        amp, ph = fit.amplitudes_deg[k], np.radians(fit.phases_deg[k])
+        sa, sb = bound[1 + 2 * i], bound[2 + 2 * i]
+        if amp > 1e-9:
+            amps[k] = float(abs(np.cos(ph)) * sa + abs(np.sin(ph)) * sb)  # |a|/A = |cos phi|, |b|/A = |sin phi|
+        else:
+            amps[k] = float(np.hypot(sa, sb))
+    return {"alignment_deg": float(bound[0]), "amplitudes_deg": amps}

@@ -30,6 +30,7 @@ COMMANDS = {
     "process": "process",
     "reduce": "reduce",
     "dialect": "dialect",
+    "history": "history",
 }
 
 # Each module's HELP, so that `vorcal --help` lists the commands without importing them (and
@@ -45,6 +46,8 @@ SUMMARIES = {
     "process": "post-process a .tlog or .mcap sortie into a calibration report",
     "reduce": "find the best N-state reduced filter: subsets of the Markov states ranked by true sigma_cal",
     "dialect": "the vorcal MAVLink dialect: show where it is, or install it for mavlogdump, mavloss and MAVProxy",
+    "history": "a station's calibration history: trend of alignment and 2-, 4-, 8-cycle terms; import processed "
+               "sorties",
 }
 
 ALL = "*"

@@ -54,10 +54,11 @@ def summarise(pipeline: Pipeline, smoothed: bool) -> dict:
     return out
 
 
-def write_report(pipeline: Pipeline, out: Path, smoothed: bool = True) -> Path:
-    """Write CSV, JSON, PNG and a Markdown summary into ``out``; returns the summary path."""
+def write_report(pipeline: Pipeline, out: Path, smoothed: bool = True, extra: dict | None = None) -> Path:
+    """Write CSV, JSON, PNG and a Markdown summary into ``out``; returns the summary path.
+    ``extra`` is merged into the JSON document (``vorcal process`` adds the sortie's identity)."""
     out.mkdir(parents=True, exist_ok=True)
-    doc = summarise(pipeline, smoothed)
+    doc = {**summarise(pipeline, smoothed), **(extra or {})}
     report.write_json(out / "report.json", doc)
     for name, f in doc["filters"].items():
         report.write_csv(out / f"profile_{name}.csv", f["profile"])
@@ -86,11 +87,22 @@ def gnss_lines(g: dict | None, vor_sources: dict) -> list[str]:
     return out + [line, ""]
 
 
+def station_sentence(sortie: dict) -> str:
+    """Where the station's position, declination and tolerances came from."""
+    freq = sortie.get("frequency_khz")
+    head = f"Station {sortie['ident']}" + (f" {freq / 1000:.2f} MHz" if freq else "")
+    if sortie.get("register"):
+        return (f"{head}, picked by {sortie['station_source']}, from the register {sortie['register']} "
+                f"(tolerance class {sortie['tolerance_class']}).")
+    return f"{head}: position, declination and tolerances from the scenario (no station register)."
+
+
 def markdown(doc: dict) -> str:
     lines = [f"# VOR calibration: {doc['station']}", "",
              f"{doc['messages']} messages, {doc['elapsed_s']:.0f} s, {doc['circuits']:.2f} circuits, "
              f"declination {doc['declination_deg']:+.1f} deg, bins of {doc['bin_deg']:g} deg.", "",
              model_sentence(doc.get("filter_model", "full"), doc.get("reduced_treatment", "noise")), "",
+             *([station_sentence(doc["sortie"]), ""] if doc.get("sortie") else []),
              *gnss_lines(doc.get("gnss"), doc.get("vor_sources") or {}),
              "## Filter comparison", ""]
     rows = []

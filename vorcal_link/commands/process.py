@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from .. import report
+from ..config import Scenario
+from ..errors import UsageError
 from ..gateway import Gateway
 from ..logs import DamagedLogError, LogError
 from ..process import summarise, write_report
@@ -24,11 +27,55 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--truth", action="store_true",
                    help="simulated sorties: score the profile against the scenario's station error profile")
     p.add_argument("--json", action="store_true", help="print the report as one JSON document on stdout")
+    p.add_argument("--station", metavar="IDENT",
+                   help="the station flown, from the register (default: the ident and frequency in the log)")
+    p.add_argument("--stations", metavar="FILE",
+                   help="station register TOML (default: ~/.config/vorcal/stations.toml if it exists)")
+    p.add_argument("--store", action="store_true", help="store the sortie in the calibration history")
+    p.add_argument("--db", metavar="FILE", help="history database for --store "
+                                                "(default: ~/.local/share/vorcal/history.sqlite)")
+
+
+def pick_station(args: argparse.Namespace, s: Scenario) -> tuple[Scenario, dict]:
+    """The station the log was flown against: from the register by the log's VOR ident and
+    frequency (or --station), else the scenario's. Returns the scenario to process with and
+    the sortie's identity for the report and the history."""
+    from .. import stations
+
+    found = stations.identify(args.log)
+    log_ident, log_freq, started = found if found else (None, None, None)
+    reg_path = args.stations or (stations.default_path() if stations.default_path().is_file() else None)
+    meta = {"log": Path(args.log).name, "started_unix_s": started, "ident": log_ident or s.station.ident,
+            "frequency_khz": log_freq, "station_source": "scenario", "register": None,
+            "tolerance_class": None}
+    if reg_path is None:
+        if args.station:
+            raise UsageError("--station needs a station register: --stations FILE, or "
+                             f"{stations.default_path()}")
+        if log_ident and log_ident != s.station.ident:
+            common.status(f"note: the log's VOR is {log_ident}, the scenario's station {s.station.ident}; "
+                          "processing against the scenario's (a station register would pick it)")
+        return s, meta
+    reg = stations.load(reg_path)
+    if args.station:
+        ident = args.station.upper()
+        freq = log_freq if log_ident == ident else None
+        source = "--station"
+    elif log_ident:
+        ident, freq, source = log_ident, log_freq, "the log's VOR ident and frequency"
+    else:
+        raise UsageError(f"{args.log}: no VOR reading names the station; give --station IDENT")
+    st = stations.lookup(reg, ident, freq)
+    if args.station and log_ident and log_ident != st.ident:
+        common.status(f"note: the log's VOR is tuned to {log_ident}; processing against {st.ident} (--station)")
+    meta.update(ident=st.ident, frequency_khz=st.frequency_khz, station_source=source, register=str(reg.path),
+                tolerance_class=st.tolerance_class, name=st.name)
+    return stations.apply(s, st, reg.tolerances(st)), meta
 
 
 def run(args: argparse.Namespace) -> int:
     common.check_log_file(args.log)
-    s = common.scenario_from(args)
+    s, sortie = pick_station(args, common.scenario_from(args))
     truth = None
     if args.truth:
         from sim.station import station_error_deg
@@ -48,12 +95,24 @@ def run(args: argparse.Namespace) -> int:
     if stats is not None and (stats.skipped_bytes or stats.truncated):
         common.status(f"salvaged: skipped {stats.skipped_bytes} bytes, {stats.resyncs} resyncs")
     out = common.out_dir(args.out, str(args.log).rsplit(".", 1)[0] + "-report")
-    path = write_report(gw.pipeline, out)
+    path = write_report(gw.pipeline, out, extra={"sortie": sortie})
     if args.json:
         doc = summarise(gw.pipeline, smoothed=True)
         doc["rejects"] = gw.rejects.as_dict()
+        doc["sortie"] = sortie
         print(report.dumps(doc))
     else:
         print(path.read_text())
         print(f"report written to {out}/", file=sys.stderr)
+    if args.store:
+        from .. import history
+
+        db_file = Path(args.db) if args.db else history.default_path()
+        db = history.connect(db_file)
+        try:
+            sid = history.store_report(db, out)
+        finally:
+            db.close()
+        common.status(f"stored in {db_file} as sortie {sid}" if sid is not None
+                      else f"this sortie is already in {db_file} (vorcal history import --replace replaces it)")
     return 0
