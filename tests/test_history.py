@@ -94,6 +94,19 @@ def test_identify_reads_the_station_from_the_log(sorties: dict[str, Path]) -> No
     assert (ident, freq) == (s.station.ident, s.station.frequency_khz) and started > 1e9
 
 
+def test_an_asv_sdr_log_is_identified_by_its_frequency(tmp_path: Path) -> None:
+    """The asv-soft payload names no ident, only the frequency it measures: enough for a
+    register with one station on it."""
+    log = tmp_path / "asv.tlog"
+    assert cli.main(["sim", "--out", str(log), "--rate", "max", "--duration", "60", "--vor-source", "asv-sdr"]) == 0
+    ident, freq, _ = stations.identify(log)
+    assert (ident, freq) == (None, config.load().station.frequency_khz)
+    reg = stations.load(register(tmp_path / "s.toml"))
+    assert stations.lookup(reg, None, freq).ident == "KJE"
+    with pytest.raises(stations.RegisterError, match="no station on 113.10 MHz"):
+        stations.lookup(reg, None, 113_100)
+
+
 def test_process_picks_the_registered_station_and_uses_its_declination(sorties: dict[str, Path],
                                                                        tmp_path: Path) -> None:
     """The register's declination is the one applied: one more degree of it shifts every bin of

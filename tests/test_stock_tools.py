@@ -95,8 +95,9 @@ def test_install_makes_the_dialect_visible_to_mavlogdump_mavloss_and_mavproxy(to
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert Path(doc["pymavlink_dialects"]) == dialects.resolve()
+    ours = {f"v20/{p.name}" for p in dialect.XML_PATH.parent.glob("*.xml")}  # vorcal.xml and what it includes
     assert {Path(f["path"]).relative_to(dialects.resolve()).as_posix() for f in doc["files"]} == {
-        "v20/vorcal.py", "v20/vorcal.xml", "v10/vorcal.py"}
+        "v20/vorcal.py", "v10/vorcal.py", *ours}
     assert (dialects / "v20" / "vorcal.py").read_text() == inst.MODULE_PATH.read_text()
     assert not (inst.pymavlink_dialects() / "v20" / "vorcal.py").exists() or \
         inst.pymavlink_dialects() == dialects.resolve(), "the test must not install into the real pymavlink"
@@ -172,11 +173,13 @@ def test_install_never_overwrites_a_foreign_file_and_uninstall_removes_only_ours
         == "replaced"
     assert all(s == "up to date" for _, s in inst.install(root=root))
     (root / "v10" / "vorcal.py").write_text(inst.MARK + " an older alias\n")
-    assert [t.state for t in inst.targets(root)] == ["current", "current", "stale"]
-    assert dict((p.parent.name + p.suffix, s) for p, s in inst.install(root=root))["v10.py"] == "updated"
+    assert [t.state for t in inst.targets(root)][-1] == "stale"
+    assert all(t.state == "current" for t in inst.targets(root)[:-1])
+    assert dict((f"{p.parent.name}/{p.name}", s) for p, s in inst.install(root=root))["v10/vorcal.py"] == "updated"
     (root / "v20" / "vorcal.xml").write_text("<mavlink/>\n")  # a foreign XML is left alone
-    done = dict((p.parent.name + p.suffix, s) for p, s in inst.uninstall(root=root))
-    assert done == {"v20.py": "removed", "v20.xml": "not ours, left", "v10.py": "removed"}
+    done = dict((f"{p.parent.name}/{p.name}", s) for p, s in inst.uninstall(root=root))
+    assert done.pop("v20/vorcal.xml") == "not ours, left"
+    assert set(done.values()) == {"removed"} and {"v20/vorcal.py", "v10/vorcal.py"} <= set(done)
     assert sorted(p.name for p in root.rglob("*") if p.is_file()) == ["vorcal.xml"]
 
 

@@ -26,7 +26,7 @@ from collections import Counter
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
-from . import dialect, logs
+from . import asv_sdr, dialect, logs
 from .config import CalibrationConfig, Scenario
 from .errors import VorcalError
 
@@ -123,8 +123,16 @@ def load(path: str | Path) -> Register:
     return Register(p, tuple(stations), classes)
 
 
-def lookup(reg: Register, ident: str, frequency_khz: int | None = None) -> Station:
-    """The station with this ident (and frequency, when the log gives one)."""
+def lookup(reg: Register, ident: str | None, frequency_khz: int | None = None) -> Station:
+    """The station with this ident (and frequency, when the log gives one); with no ident (an
+    asv-soft payload names none), the one station on that frequency."""
+    mhz = f"{frequency_khz / 1000:.2f} MHz" if frequency_khz else ""
+    if not ident:
+        same = [s for s in reg.stations if s.frequency_khz == frequency_khz]
+        if len(same) != 1:
+            raise RegisterError(f"{'no' if not same else 'more than one'} station on {mhz} in the register "
+                                f"{reg.path}; give --station IDENT")
+        return same[0]
     ident = ident.strip().upper()
     same = [s for s in reg.stations if s.ident == ident]
     if frequency_khz:
@@ -132,7 +140,7 @@ def lookup(reg: Register, ident: str, frequency_khz: int | None = None) -> Stati
         if not match and same:
             raise RegisterError(f"station {ident} is registered on "
                                 f"{', '.join(f'{s.frequency_khz / 1000:.2f}' for s in same)} MHz, "
-                                f"the log is tuned to {frequency_khz / 1000:.2f} MHz")
+                                f"the log is tuned to {mhz}")
         same = match
     if not same:
         raise RegisterError(f"station {ident} is not in the register {reg.path}")
@@ -141,37 +149,52 @@ def lookup(reg: Register, ident: str, frequency_khz: int | None = None) -> Stati
     return same[0]
 
 
-def identify(path: str | Path, salvage: bool = False) -> tuple[str, int, float] | None:
+def _reading(m, parser) -> tuple[str | None, int] | None:
+    """(ident, frequency_khz) that one VOR message names; None if it is no VOR reading."""
+    if m.get_type() == asv_sdr.WRAPPER:
+        m = asv_sdr.unwrap(m, parser)
+        if m is None:
+            return None
+    if m.get_type() == "VORCAL_VOR_RADIAL":
+        ident = m.ident.decode("ascii", "replace") if isinstance(m.ident, bytes) else str(m.ident)
+        ident = ident.rstrip("\x00").strip().upper()
+        return (ident or None), int(m.frequency_khz)
+    if m.get_type() == asv_sdr.RECORD_VOR and m.total_freq:
+        return None, int(round(m.total_freq / 50_000.0)) * 50  # measured: to the 50 kHz channel
+    return None
+
+
+def identify(path: str | Path) -> tuple[str | None, int, float] | None:
     """``(ident, frequency_khz, first record's unix time)`` from a log's first VOR readings, by
-    majority; None if it has no readable VOR reading. Reads only as far as it needs to."""
+    majority (ident None when only an asv-soft payload names the frequency); None if the log
+    has no VOR reading. Reads only as far as it needs to."""
     mod = dialect.load()
-    msgid = mod.MAVLINK_MSG_ID_VORCAL_VOR_RADIAL
+    ids = {mod.MAVLINK_MSG_ID_VORCAL_VOR_RADIAL, mod.MAVLINK_MSG_ID_ASV_SDR_RECORD_DATA_VOR,
+           mod.MAVLINK_MSG_ID_V2_EXTENSION}
     parser = mod.MAVLink(None)
-    votes: Counter[tuple[str, int]] = Counter()
+    votes: Counter[tuple[str | None, int]] = Counter()
     t0 = None
     it = logs.open_log(path, salvage=True)  # a damaged tail must not hide the first readings
     try:
         for rec in it:
             t0 = rec.t_unix_s if t0 is None else t0
-            if rec.msgid != msgid:
+            if rec.msgid not in ids:
                 continue
             try:
                 m = parser.decode(bytearray(rec.raw))
             except Exception:
                 continue
-            ident = m.ident.decode("ascii", "replace") if isinstance(m.ident, bytes) else str(m.ident)
-            ident = ident.rstrip("\x00").strip().upper()
-            if ident:
-                votes[(ident, int(m.frequency_khz))] += 1
+            got = _reading(m, parser)
+            if got is not None:
+                votes[got] += 1
             if sum(votes.values()) >= IDENTIFY_SAMPLES:
                 break
     finally:
-        close = getattr(it, "close", None)
-        if close:
-            close()
+        it.close()
     if not votes:
         return None
-    (ident, freq), _ = votes.most_common(1)[0]
+    named = Counter({k: v for k, v in votes.items() if k[0]}) or votes  # an ident beats a bare frequency
+    (ident, freq), _ = named.most_common(1)[0]
     return ident, freq, float(t0)
 
 

@@ -45,9 +45,9 @@ def pick_station(args: argparse.Namespace, s: Scenario) -> tuple[Scenario, dict]
     found = stations.identify(args.log)
     log_ident, log_freq, started = found if found else (None, None, None)
     reg_path = args.stations or (stations.default_path() if stations.default_path().is_file() else None)
-    meta = {"log": Path(args.log).name, "started_unix_s": started, "ident": log_ident or s.station.ident,
-            "frequency_khz": log_freq, "station_source": "scenario", "register": None,
-            "tolerance_class": None}
+    meta = {"log": Path(args.log).name, "started_unix_s": started, "ident": s.station.ident,
+            "frequency_khz": s.station.frequency_khz, "log_vor": {"ident": log_ident, "frequency_khz": log_freq},
+            "station_source": "scenario", "register": None, "tolerance_class": None}
     if reg_path is None:
         if args.station:
             raise UsageError("--station needs a station register: --stations FILE, or "
@@ -59,10 +59,12 @@ def pick_station(args: argparse.Namespace, s: Scenario) -> tuple[Scenario, dict]
     reg = stations.load(reg_path)
     if args.station:
         ident = args.station.upper()
-        freq = log_freq if log_ident == ident else None
+        freq = log_freq if log_ident in (ident, None) else None  # a named other station: its frequency too
         source = "--station"
     elif log_ident:
         ident, freq, source = log_ident, log_freq, "the log's VOR ident and frequency"
+    elif log_freq:
+        ident, freq, source = None, log_freq, "the log's VOR frequency"
     else:
         raise UsageError(f"{args.log}: no VOR reading names the station; give --station IDENT")
     st = stations.lookup(reg, ident, freq)

@@ -68,13 +68,17 @@ def pymavlink_dialects() -> Path:
     return Path(pymavlink.__file__).absolute().parent / "dialects"  # not resolved: a linked copy is itself
 
 
+def _marked(xml: str) -> str:
+    return xml.replace("?>", "?>\n" + XML_MARK, 1) if xml.startswith("<?xml") else XML_MARK + "\n" + xml
+
+
 def targets(root: Path | None = None) -> list[Target]:
-    """The module, its XML and the MAVLink 1 alias, in pymavlink's dialect folders."""
+    """The module, its XML (with the XML files of ours it includes) and the MAVLink 1 alias,
+    in pymavlink's dialect folders."""
     root = root or pymavlink_dialects()
-    xml = XML_PATH.read_text(encoding="utf-8")
-    xml = xml.replace("?>", "?>\n" + XML_MARK, 1) if xml.startswith("<?xml") else XML_MARK + "\n" + xml
+    xmls = [XML_PATH] + sorted(p for p in XML_PATH.parent.glob("*.xml") if p != XML_PATH)
     return [Target(root / "v20" / f"{DIALECT_NAME}.py", MODULE_PATH.read_text(encoding="utf-8")),
-            Target(root / "v20" / f"{DIALECT_NAME}.xml", xml),
+            *(Target(root / "v20" / p.name, _marked(p.read_text(encoding="utf-8"))) for p in xmls),
             Target(root / "v10" / f"{DIALECT_NAME}.py", ALIAS)]
 
 
