@@ -164,12 +164,13 @@ def nonlinear_errors(
         lat0 + x0[:, 0] / r, lon0 + x0[:, 1] / (r * np.cos(lat0)), v0 + x0[:, 2:4],
         rotation_exp(-x0[:, 4:7]), instr, substeps,
     )  # fmt: skip
-    x = np.empty((runs, len(traj), model.N))
+    space = model.state_space(s)
+    x = np.empty((runs, len(traj), space.n))
     x[..., 0] = r * (c_lat - p_lat)
     x[..., 1] = r * np.cos(p_lat) * (c_lon - p_lon)
     x[..., 2:4] = c_v - p_v
     x[..., 4:7] = -rotation_log(c_C @ np.swapaxes(p_C, -1, -2))
-    x[..., model.MARKOV] = markov
+    x[..., space.markov] = markov
     return x
 
 
@@ -179,6 +180,6 @@ def sample_nonlinear_errors(
     """Nonlinear-INS truth (runs, K+1, 20): initial INS errors and Markov states from P0, the
     Markov states (instruments, baro, range bias) as sampled paths."""
     sig0 = np.sqrt(np.diag(model.initial_covariance(s)))
-    x0 = rng.standard_normal((runs, model.N)) * sig0
-    markov = markov_paths(s, traj.t, runs, rng, x0=x0[:, model.MARKOV])
+    x0 = rng.standard_normal((runs, len(sig0))) * sig0
+    markov = markov_paths(s, traj.t, runs, rng, x0=x0[:, model.state_space(s).markov])
     return nonlinear_errors(s, traj, x0, markov, substeps)

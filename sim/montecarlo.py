@@ -53,8 +53,10 @@ from vorcal_link.filters import (
     ModelSeries,
     full_series,
     gain_mask,
+    measurement_blocks,
     state_selection,
 )
+from vorcal_link.measurements import GnssPosition, GnssVelocity, Nav, fix_offset
 from vorcal_link.trajectory import Trajectory
 
 from . import sensors
@@ -105,7 +107,7 @@ class McResult:
     pos_sigma_claimed_post_m: np.ndarray
     pos_sigma_true_prior_m: np.ndarray
     pos_sigma_true_post_m: np.ndarray
-    gated: np.ndarray  # (M, 3) rejected components (range, azimuth, elevation), summed over runs
+    gated: np.ndarray  # (M, m) rejected components (range, azimuth, elevation, GNSS...), summed over runs
 
     @property
     def runs(self) -> int:
@@ -228,6 +230,22 @@ def sensor_noise(s: Scenario, shape: tuple[int, ...], rng: np.random.Generator) 
     return np.stack([rng_noise - f.outlier_short_m * outlier, az, el], axis=-1), outlier
 
 
+def stacked_noise(s: Scenario, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
+    """White noise (shape + (m,)) of the whole stacked measurement vector: the laser's from
+    :func:`sensor_noise` (drawn first, so a laser-only scenario draws as before), then GNSS
+    position and velocity noise of the grade. The GNSS bias is a state of the truth, not here."""
+    w, _ = sensor_noise(s, shape, rng)
+    if not s.gnss.enabled:
+        return w
+    g = s.gnss.grade_values()
+    per_step = max(1.0, s.gnss.rate_hz * s.filter.step_s)  # fixes averaged within a step
+    sig = np.array([g.white_horizontal_m, g.white_horizontal_m, g.white_vertical_m]) / np.sqrt(per_step)
+    parts = [w, rng.standard_normal(shape + (3,)) * sig]
+    if s.gnss.velocity:
+        parts.append(rng.standard_normal(shape + (2,)) * g.velocity_mps / np.sqrt(per_step))
+    return np.concatenate(parts, axis=-1)
+
+
 def sample_linear_at_epochs(series: ModelSeries, epochs: np.ndarray, runs: int,
                             rng: np.random.Generator) -> np.ndarray:
     """Linear-model truth (runs, M, 20) at the update epochs only, exactly in distribution.
@@ -239,9 +257,10 @@ def sample_linear_at_epochs(series: ModelSeries, epochs: np.ndarray, runs: int,
     """
     Phi, Q = interval_transitions(series.Phi, series.Qd, epochs)
     L = psd_sqrt(Q)
-    x = rng.standard_normal((runs, model.N)) @ psd_sqrt(series.P0).T
-    w = rng.standard_normal((len(epochs), runs, model.N))
-    out = np.empty((runs, len(epochs), model.N))
+    n = series.n
+    x = rng.standard_normal((runs, n)) @ psd_sqrt(series.P0).T
+    w = rng.standard_normal((len(epochs), runs, n))
+    out = np.empty((runs, len(epochs), n))
     for m in range(len(epochs)):
         x = x @ Phi[m].T + w[m] @ L[m].T
         out[:, m] = x
@@ -250,7 +269,8 @@ def sample_linear_at_epochs(series: ModelSeries, epochs: np.ndarray, runs: int,
 
 def linear_sortie(s: Scenario, traj: Trajectory, epochs: np.ndarray, runs: int, rng: np.random.Generator,
                   sampling: str = "epochs", series: ModelSeries | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Linear truth at the update epochs x (runs, M, 20) and measurements y = D_t x + w (runs, M, 3).
+    """Linear truth at the update epochs x (runs, M, n) and measurements y = D_t x + w
+    (runs, M, m), zero in the rows not measured at an epoch.
 
     ``series`` is the truth model along ``traj`` (default ``full_series`` with ``truth.model``).
     ``sampling`` = ``epochs`` draws the truth at the epochs only (:func:`sample_linear_at_epochs`);
@@ -264,8 +284,9 @@ def linear_sortie(s: Scenario, traj: Trajectory, epochs: np.ndarray, runs: int, 
         x = sample_linear_errors(s, traj, runs, rng)[:, epochs]
     else:
         raise ValueError(f"unknown truth sampling {sampling!r} (epochs or steps)")
-    w, _ = sensor_noise(s, (runs, len(epochs)), rng)
-    return x, np.einsum("mij,rmj->rmi", series.D[epochs], x) + w
+    w = stacked_noise(s, (runs, len(epochs)), rng)
+    avail = analysis.availability(s, traj)[epochs]
+    return x, (np.einsum("mij,rmj->rmi", series.D[epochs], x) + w) * avail
 
 
 @dataclass
@@ -278,18 +299,20 @@ class LinearRun:
 
     x_prior: np.ndarray  # (runs, M, n)
     x_post: np.ndarray
-    accepted: np.ndarray  # (runs, M, 3)
+    accepted: np.ndarray  # (runs, M, m)
     own: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
 def linear_filter(y: np.ndarray, Phi: np.ndarray, Qd: np.ndarray, D: np.ndarray, R: np.ndarray,
                   P_prior: np.ndarray, gains: np.ndarray, threshold: float = np.inf,
-                  mask: np.ndarray | None = None) -> LinearRun:
-    """Fixed-gain filter on measurements y (runs, M, 3), all runs at once.
+                  mask: np.ndarray | None = None, available: np.ndarray | None = None) -> LinearRun:
+    """Fixed-gain filter on measurements y (runs, M, m), all runs at once.
 
-    ``Phi``, ``Qd`` (M, n, n) are the interval transitions, ``D`` (M, 3, n), ``R`` (M, 3, 3) the
+    ``Phi``, ``Qd`` (M, n, n) are the interval transitions, ``D`` (M, m, n), ``R`` (M, m, m) the
     filter's measurement model, ``P_prior`` (M, n, n) its prior covariance and ``gains``
-    (M, n, 3) the stored gains, so a run is x <- Phi x, x <- x + K (y - D x).
+    (M, n, m) the stored gains, so a run is x <- Phi x, x <- x + K (y - D x). ``available``
+    (M, m) marks the rows the filter fuses at each epoch (default all); D and R of the others
+    must come through :func:`vorcal_link.kalman.select_rows` (zero gain), and they are never gated.
 
     Gating as in the live filter: a component with nu_i^2 / S_ii > ``threshold`` is dropped. A
     dropped component changes the gain and so that run's covariance; from then on the run
@@ -298,12 +321,13 @@ def linear_filter(y: np.ndarray, Phi: np.ndarray, Qd: np.ndarray, D: np.ndarray,
     this a falsely rejected first range (3 km prior) would leave a run far outside the shared P
     and the gate would then reject everything it sees.
     """
-    runs, M = y.shape[:2]
+    runs, M, nm = y.shape
     n = Phi.shape[-1]
+    unused = np.zeros((M, nm), bool) if available is None else ~available
     x = np.zeros((runs, n))
     # epoch-major storage: each epoch writes one contiguous block
     x_prior, x_post = np.empty((M, runs, n)), np.empty((M, runs, n))
-    accepted = np.ones((M, runs, 3), bool)
+    accepted = np.ones((M, runs, nm), bool)
     y = np.swapaxes(y, 0, 1)
     idx, P = np.zeros(0, int), np.zeros((0, n, n))  # runs with their own covariance
     own = []
@@ -314,10 +338,10 @@ def linear_filter(y: np.ndarray, Phi: np.ndarray, Qd: np.ndarray, D: np.ndarray,
         nu = y[m] - x @ D[m].T
         if np.isfinite(threshold):
             _, S = kalman.gain(P_prior[m], D[m], R[m])
-            accepted[m] = nu**2 / np.diagonal(S) <= threshold
+            accepted[m] = (nu**2 / np.diagonal(S) <= threshold) | unused[m]
             if idx.size:
                 _, S_own = kalman.gain(P, D[m], R[m])
-                accepted[m, idx] = nu[idx] ** 2 / np.diagonal(S_own, axis1=-2, axis2=-1) <= threshold
+                accepted[m, idx] = (nu[idx] ** 2 / np.diagonal(S_own, axis1=-2, axis2=-1) <= threshold) | unused[m]
             leave = ~accepted[m].all(axis=-1)
             leave[idx] = False
             if leave.any():
@@ -328,12 +352,12 @@ def linear_filter(y: np.ndarray, Phi: np.ndarray, Qd: np.ndarray, D: np.ndarray,
         P_before = P
         if idx.size:
             acc = accepted[m, idx]
-            Dm = D[m] * acc[:, :, None]
-            K, _ = kalman.gain(P, Dm, R[m])
+            Dm, Rm = kalman.select_rows(D[m], R[m], acc)
+            K, _ = kalman.gain(P, Dm, Rm)
             if mask is not None:
                 K = K * mask[:, None]
             x[idx] = x_prior[m, idx] + np.einsum("rij,rj->ri", K, nu[idx] * acc)
-            P = kalman.joseph(P, K, Dm, R[m])
+            P = kalman.joseph(P, K, Dm, Rm)
         x_post[m] = x
         own.append((idx.copy(), P_before, P))
     return LinearRun(*(np.swapaxes(a, 0, 1) for a in (x_prior, x_post, accepted)), own)
@@ -344,26 +368,47 @@ def nonlinear_filter(s: Scenario, design: FilterDesign, data: SortieData, Phi: n
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Run the live EKF (:class:`ErrorStateFilter`, all runs at once) on a simulated sortie.
 
-    ``Phi``, ``Qd`` (M, n, n) are the filter's interval transitions along the trajectory; the
-    updates use the real readings ``data.z`` at the INS-indicated positions. Returns x_hat prior
-    and post (runs, M, n), the filter's P prior and post (runs, M, n, n) and the accepted mask.
+    ``Phi``, ``Qd`` (M, n, n) are the filter's interval transitions between the epochs
+    :func:`sortie_epochs` gives; the updates use the real readings (laser shots on their
+    targets, GNSS fixes) at the INS-indicated positions, each through its measurement model.
+    Returns x_hat prior and post (runs, M, n), the filter's P prior and post (runs, M, n, n)
+    and the accepted mask (runs, M, m); rows not measured at an epoch count as accepted.
     """
-    runs, M = data.runs, len(data.epochs)
+    epochs = sortie_epochs(data)
+    runs, M = data.runs, len(epochs)
     f = ErrorStateFilter(s, design, runs=runs)
     n = f.n
     x_prior, x_post = np.empty((runs, M, n)), np.empty((runs, M, n))
     P_prior, P_post = np.empty((runs, M, n, n)), np.empty((runs, M, n, n))
-    accepted = np.empty((runs, M, 3), bool)
+    blocks = measurement_blocks(s)
+    accepted = np.ones((runs, M, sum(r for _, r in blocks)), bool)
     z = data.z
-    for m, k in enumerate(data.epochs):
+    laser_at = {int(k): j for j, k in enumerate(data.epochs)}
+    gnss_at = {} if data.gnss_epochs is None else {int(k): j for j, k in enumerate(data.gnss_epochs)}
+    gnss = GnssPosition.from_scenario(s) if s.gnss.enabled else None
+    vel = GnssVelocity.from_scenario(s) if s.gnss.enabled and s.gnss.velocity else None
+    for m, k in enumerate(epochs):
         f.propagate_with(Phi[m], Qd[m])
         f.flush()
         x_prior[:, m], P_prior[:, m] = f.x, f.P
-        accepted[:, m] = f.update(z[:, m], data.lat[:, k], data.lon[:, k], data.alt[:, k])
+        if (j := laser_at.get(int(k))) is not None:
+            target = 0 if data.target is None else int(data.target[j])
+            accepted[:, m, :3] = f.update(z[:, j], data.lat[:, k], data.lon[:, k], data.alt[:, k], target=target)
+        if (j := gnss_at.get(int(k))) is not None and design.uses_kind("gnss"):
+            nav = Nav(data.lat[:, k], data.lon[:, k], data.alt[:, k])
+            fix = fix_offset(data.gnss_lat[:, j], data.gnss_lon[:, j], data.gnss_alt[:, j], nav)
+            accepted[:, m, 3:6] = f.update_with(gnss, fix, nav)
+            if vel is not None and design.uses_kind("gnss_velocity"):
+                accepted[:, m, 6:8] = f.update_with(vel, data.gnss_vel[:, j] - data.vel[:, k], nav)
         x_post[:, m], P_post[:, m] = f.x, f.P
         if progress is not None:
             progress(m + 1)
     return x_prior, x_post, P_prior, P_post, accepted
+
+
+def sortie_epochs(data: SortieData) -> np.ndarray:
+    """Steps with any measurement (laser or GNSS), in time order."""
+    return data.epochs if data.gnss_epochs is None else np.union1d(data.epochs, data.gnss_epochs)
 
 
 @dataclass
@@ -381,8 +426,7 @@ class _Setup:
 
 def _setup(s: Scenario, designs: list[FilterDesign], kind: str) -> tuple[_Setup, dict[str, FilterResult]]:
     traj = generate(s, s.filter.step_s)
-    measured = analysis.measurement_schedule(s, traj)
-    epochs = np.flatnonzero(measured)
+    epochs = np.flatnonzero(analysis.availability(s, traj).any(axis=1))
     bearing, rho = traj.bearing_from(model.Station.from_scenario(s))
     truth = full_series(s, traj, s.truth.model)
     cov = analysis.analyse(s, traj, designs, truth=truth)
@@ -391,10 +435,13 @@ def _setup(s: Scenario, designs: list[FilterDesign], kind: str) -> tuple[_Setup,
         fs = cov[d.name].series
         Phi, Qd = interval_transitions(fs.Phi, fs.Qd, epochs)
         claimed = cov[d.name].claimed
+        avail = cov[d.name].available[epochs]
+        D, R = kalman.select_rows(fs.D[epochs], fs.R[epochs], avail)
+        no_gain = np.zeros((fs.n, fs.D.shape[-2]))
         per[d.name] = {
-            "design": d, "Phi": Phi, "Qd": Qd, "D": fs.D[epochs], "R": fs.R[epochs],
+            "design": d, "Phi": Phi, "Qd": Qd, "D": D, "R": R, "available": avail,
             "P_prior": claimed.prior[epochs], "P_post": claimed.post[epochs],
-            "gains": np.stack([claimed.gains[k] for k in epochs]), "S": state_selection(s, d),
+            "gains": np.stack([claimed.gains.get(k, no_gain) for k in epochs]), "S": state_selection(s, d),
             "mask": gain_mask(s, d),
         }
     truth = truth if kind == "linear" else None
@@ -426,7 +473,8 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
     setup, cov = _setup(s, designs, kind)
     M = len(setup.epochs)
     threshold = kalman.gate_threshold(s.filter.gate_probability)
-    acc = {d.name: _Accumulator(runs, M, setup.filters[d.name]["S"].shape[0]) for d in designs}
+    acc = {d.name: _Accumulator(runs, M, setup.filters[d.name]["S"].shape[0], setup.filters[d.name]["D"].shape[1])
+           for d in designs}
     chunks = [(a, min(a + CHUNK_RUNS, runs)) for a in range(0, runs, CHUNK_RUNS)]
     units = len(chunks) * (1 + len(designs))  # truth + one per filter, per chunk
     done = 0
@@ -440,6 +488,7 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
             x, y = linear_sortie(s, setup.traj, setup.epochs, b - a, rng, sampling, setup.truth)
         else:
             data = simulate(s, b - a, rng, truth="nonlinear")
+            assert np.array_equal(sortie_epochs(data), setup.epochs), "sortie and analysis schedules differ"
             x = data.x_true[:, setup.epochs]
         done += 1
         for d in designs:
@@ -448,7 +497,7 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
             truth_f = x @ f["S"].T  # (runs, M, n) truth on the filter's states
             if kind == "linear":
                 lr = linear_filter(y, f["Phi"], f["Qd"], f["D"], f["R"], f["P_prior"], f["gains"], threshold,
-                                   f["mask"])
+                                   f["mask"], f["available"])
                 acc[d.name].add(a, truth_f - lr.x_prior, truth_f - lr.x_post, f["P_prior"], f["P_post"],
                                 ~lr.accepted, lr.own)
             else:
@@ -464,11 +513,11 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
 class _Accumulator:
     """Per-run arrays of one filter, filled chunk by chunk."""
 
-    def __init__(self, runs: int, M: int, n: int):
+    def __init__(self, runs: int, M: int, n: int, m: int = 3):
         self.n = n
         self.e = {w: np.empty((runs, M, 2)) for w in ("prior", "post")}
         self.nees = {f"{a}_{w}": np.empty((runs, M)) for a in ("pos", "full") for w in ("prior", "post")}
-        self.gated = np.zeros((M, 3), int)
+        self.gated = np.zeros((M, m), int)
 
     def add(self, start: int, e_prior, e_post, P_prior, P_post, rejected, own=None) -> None:
         """Errors e (runs, M, n) of runs start.. with covariance P shared (M, n, n) or per run

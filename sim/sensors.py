@@ -85,24 +85,32 @@ def range_noise(rng: np.random.Generator, s: Scenario, shape) -> np.ndarray:
 
 
 def line_of_sight(lat, lon, alt, station: Station) -> tuple[np.ndarray, np.ndarray]:
-    """Unit vector (..., 3) from the aircraft to the station in NED at the aircraft, and the
-    slant range (m), from ECEF positions."""
+    """Unit vector (..., 3) from the aircraft to the station (or any target with an ``ecef``
+    (..., 3), one per shot) in NED at the aircraft, and the slant range (m), from ECEF positions."""
     d = station.ecef - geometry.geodetic_to_ecef(lat, lon, alt)
     rho = np.einsum("...ij,...j->...i", geometry.ecef_to_ned_matrix(lat, lon), d)
     rng_m = np.linalg.norm(rho, axis=-1)
     return rho / rng_m[..., None], rng_m
 
 
+class ShotTargets:
+    """The target of each shot of a schedule: ECEF (M, 3), to stand in for one :class:`Station`."""
+
+    def __init__(self, stations: list[Station], which: np.ndarray):
+        self.ecef = np.stack([st.ecef for st in stations])[np.asarray(which, int)]
+
+
 def laser_range(
-    s: Scenario, lat, lon, alt, dR: np.ndarray, rng: np.random.Generator
+    s: Scenario, lat, lon, alt, dR: np.ndarray, rng: np.random.Generator, target=None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Slant range the laser reads: true range + Markov bias dR + noise, and outlier flags.
 
     ``lat, lon, alt`` are the true aircraft position (broadcast against ``dR``, e.g. (M,) with
     (runs, M)). With probability ``faults.outlier_fraction`` a shot returns from an object near
-    the station and reads ``faults.outlier_short_m`` short.
+    the station and reads ``faults.outlier_short_m`` short. ``target`` (default the station) may
+    be a :class:`ShotTargets`.
     """
-    _, true_range = line_of_sight(lat, lon, alt, Station.from_scenario(s))
+    _, true_range = line_of_sight(lat, lon, alt, Station.from_scenario(s) if target is None else target)
     shape = np.broadcast_shapes(true_range.shape, np.shape(dR))
     z = true_range + dR + range_noise(rng, s, shape)
     outlier = rng.random(shape) < s.faults.outlier_fraction
@@ -110,15 +118,31 @@ def laser_range(
 
 
 def resolver_angles(
-    s: Scenario, lat, lon, alt, heading, roll, rng: np.random.Generator, shape=None
+    s: Scenario, lat, lon, alt, heading, roll, rng: np.random.Generator, shape=None, target=None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Body-frame azimuth and elevation of the station from the true position and attitude
     (pitch 0), plus N(0, sigma) on each and ``sensors.azimuth_bias_rad`` on azimuth.
     ``shape`` (default the position's) lets the noise take a leading run axis."""
-    u, _ = line_of_sight(lat, lon, alt, Station.from_scenario(s))
+    u, _ = line_of_sight(lat, lon, alt, Station.from_scenario(s) if target is None else target)
     az, el = body_angles(u, roll, 0.0, heading)
     shape = az.shape if shape is None else shape
     sn = s.sensors
     az = az + sn.azimuth_bias_rad + rng.normal(0.0, sn.azimuth_sigma_rad, shape)
     el = el + rng.normal(0.0, sn.elevation_sigma_rad, shape)
     return np.arctan2(np.sin(az), np.cos(az)), el
+
+
+def gnss_fixes(s: Scenario, lat, lon, alt, v_n, v_e, bias: np.ndarray, rng: np.random.Generator):
+    """GNSS fixes at the true position (lat, lon, alt) (G,): the receiver bias ``bias``
+    (runs, G, 3, NED metres, a state of the truth) plus white noise of the grade. Returns
+    latitude, longitude, height (runs, G) and, with ``gnss.velocity``, velocity (runs, G, 2)."""
+    g = s.gnss.grade_values()
+    runs, G = bias.shape[:2]
+    sig = np.array([g.white_horizontal_m, g.white_horizontal_m, g.white_vertical_m])
+    e = bias + rng.standard_normal((runs, G, 3)) * sig
+    m, n = geometry.radii(lat)
+    fix = (lat + e[..., 0] / (m + alt), lon + e[..., 1] / ((n + alt) * np.cos(lat)), alt - e[..., 2])
+    vel = None
+    if s.gnss.velocity:
+        vel = np.stack([v_n, v_e], axis=-1) + rng.standard_normal((runs, G, 2)) * g.velocity_mps
+    return fix, vel

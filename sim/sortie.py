@@ -41,6 +41,12 @@ class SortieData:
     platform_az: np.ndarray  # (runs, M) line of sight in the INS-indicated frame
     platform_el: np.ndarray
     outlier: np.ndarray  # (runs, M) bool, laser return short by faults.outlier_short_m
+    target: np.ndarray | None = None  # (M,) target of each shot: 0 the station, 1.. the [[targets]]
+    gnss_epochs: np.ndarray | None = None  # (G,) sample indices of the GNSS fixes (gnss.enabled)
+    gnss_lat: np.ndarray | None = None  # (runs, G) rad
+    gnss_lon: np.ndarray | None = None
+    gnss_alt: np.ndarray | None = None  # (runs, G) ellipsoidal height, m
+    gnss_vel: np.ndarray | None = None  # (runs, G, 2) v_N, v_E with gnss.velocity
 
     @property
     def runs(self) -> int:
@@ -88,15 +94,27 @@ def simulate(
     measured = analysis.measurement_schedule(s, traj)
     k = np.flatnonzero(measured)
     tm = traj.take(k)
-    rng_m, outlier = sensors.laser_range(s, tm.lat, tm.lon, tm.alt, x[:, k, ix["dR"]], rng)
-    b_az, b_el = sensors.resolver_angles(s, tm.lat, tm.lon, tm.alt, tm.heading, tm.roll, rng, (runs, len(k)))
+    target = analysis.laser_targets(s, traj)[k]
+    aim = sensors.ShotTargets(model.targets(s), target) if s.targets else None
+    rng_m, outlier = sensors.laser_range(s, tm.lat, tm.lon, tm.alt, x[:, k, ix["dR"]], rng, aim)
+    b_az, b_el = sensors.resolver_angles(s, tm.lat, tm.lon, tm.alt, tm.heading, tm.roll, rng, (runs, len(k)), aim)
+    if "b_az" in (space := model.state_space(s)).idx:  # the resolver bias as a state of the truth
+        b_az = b_az + x[:, k, space.idx["b_az"]]
     a = attitude[:, k]
     p_az, p_el = platform_angles(b_az, b_el, a[..., 0], a[..., 1], a[..., 2])
-    return SortieData(
+    out = SortieData(
         traj=traj, truth=kind, x_true=x, lat=lat, lon=lon, alt=alt, vel=vel, attitude=attitude,
         measured=measured, epochs=k, range_m=rng_m, body_az=b_az, body_el=b_el,
-        platform_az=p_az, platform_el=p_el, outlier=outlier,
+        platform_az=p_az, platform_el=p_el, outlier=outlier, target=target,
     )  # fmt: skip
+    if s.gnss.enabled:  # drawn after the laser, so a laser-only sortie draws as before
+        g = np.flatnonzero(analysis.gnss_schedule(s, traj))
+        tg = traj.take(g)
+        i = space.idx["gb_N"]
+        (out.gnss_lat, out.gnss_lon, out.gnss_alt), out.gnss_vel = sensors.gnss_fixes(
+            s, tg.lat, tg.lon, tg.alt, tg.v_n, tg.v_e, x[:, g, i:i + 3], rng)
+        out.gnss_epochs = g
+    return out
 
 
 def vor_samples(

@@ -43,9 +43,10 @@ def sample_linear_errors(
     series = full_series(s, traj, which or s.truth.model)
     K = len(traj) - 1
     L = psd_sqrt(series.Qd)  # (K, 20, 20)
-    x = np.empty((runs, K + 1, model.N))
-    x[:, 0] = rng.standard_normal((runs, model.N)) @ psd_sqrt(series.P0).T
-    w = rng.standard_normal((K, runs, model.N))
+    n = series.n
+    x = np.empty((runs, K + 1, n))
+    x[:, 0] = rng.standard_normal((runs, n)) @ psd_sqrt(series.P0).T
+    w = rng.standard_normal((K, runs, n))
     for k in range(K):
         x[:, k + 1] = x[:, k] @ series.Phi[k].T + w[k] @ L[k].T
     return x

@@ -24,6 +24,8 @@ from .filters import (
     filter_series,
     full_series,
     gain_mask,
+    measurement_blocks,
+    row_mask,
     state_selection,
     system_matrices,
 )
@@ -48,6 +50,50 @@ def measurement_schedule(s: Scenario, traj: Trajectory) -> np.ndarray:
         inside = (b >= lo) & (b < hi) if lo < hi else (b >= lo) | (b < hi)
         on &= ~(inside & (circuit == f.outage_circuit))
     return on
+
+
+def laser_targets(s: Scenario, traj: Trajectory) -> np.ndarray:
+    """Target (int, len(traj)) of the laser shot at each step, -1 where there is none: shot
+    slot j (one every ``measurement_interval_s`` from the start of the orbit) is aimed at
+    ``sensors.target_cycle[j % len]``, so an outage skips shots without shifting the cycle."""
+    on = measurement_schedule(s, traj)
+    slot = np.round((traj.t - s.orbit.transit_s) / s.sensors.measurement_interval_s).astype(int)
+    cycle = np.asarray(s.sensors.target_cycle)
+    return np.where(on, cycle[np.mod(slot, len(cycle))], -1)
+
+
+def gnss_schedule(s: Scenario, traj: Trajectory) -> np.ndarray:
+    """Steps with a GNSS fix (bool, len(traj)): every 1 / ``gnss.rate_hz`` from the start of
+    the sortie (every step where the receiver is faster than the step), none in
+    ``gnss.outages_s`` or when GNSS is off."""
+    g = s.gnss
+    if not g.enabled:
+        return np.zeros(len(traj), bool)
+    period = max(1.0 / g.rate_hz, s.filter.step_s)
+    t = traj.t - traj.t[0]
+    k = np.round(t / period)
+    on = np.abs(t - k * period) < 1e-6
+    for a, b in zip(g.outages_s[::2], g.outages_s[1::2], strict=True):
+        on &= ~((t >= a) & (t < b))
+    return on
+
+
+def availability(s: Scenario, traj: Trajectory) -> np.ndarray:
+    """(len(traj), m) bool: which rows of the stacked measurement vector
+    (:func:`vorcal_link.filters.measurement_blocks`) are measured at each step."""
+    laser = measurement_schedule(s, traj)
+    gnss = gnss_schedule(s, traj)
+    cols = [np.repeat((laser if kind == "laser" else gnss)[:, None], m, axis=1) for kind, m in measurement_blocks(s)]
+    return np.concatenate(cols, axis=1)
+
+
+ROW_NAMES = {"laser": model.MEASUREMENTS, "gnss": ("GNSS north", "GNSS east", "GNSS down"),
+             "gnss_velocity": ("GNSS v_N", "GNSS v_E")}
+
+
+def _rows(measured: np.ndarray, m: int) -> np.ndarray:
+    """A per-step schedule (K+1,) or per-row availability (K+1, m) as (K+1, m)."""
+    return measured if measured.ndim == 2 else np.repeat(measured[:, None], m, axis=1)
 
 
 def bearing_progress(s: Scenario, traj: Trajectory) -> np.ndarray:
@@ -78,24 +124,29 @@ class CovarianceRun:
     t: np.ndarray
     prior: np.ndarray  # (K+1, n, n)
     post: np.ndarray  # (K+1, n, n)
-    measured: np.ndarray  # (K+1,) bool
-    gains: dict[int, np.ndarray] = field(default_factory=dict)  # step -> K (n x 3)
+    measured: np.ndarray  # (K+1,) bool, or (K+1, m) per measurement row
+    gains: dict[int, np.ndarray] = field(default_factory=dict)  # step -> K (n x m)
 
 
 def filter_covariance(series: ModelSeries, measured: np.ndarray, mask: np.ndarray | None = None) -> CovarianceRun:
-    """(a) The filter's own covariance (what it claims), storing its gains at each update."""
+    """(a) The filter's own covariance (what it claims), storing its gains at each update.
+
+    ``measured`` is a per-step schedule (K+1,) or the rows measured at each step (K+1, m);
+    a step updates with its available rows only (:func:`vorcal_link.kalman.select_rows`)."""
     n, steps = series.n, len(series.t)
     prior = np.empty((steps, n, n))
     post = np.empty((steps, n, n))
     gains = {}
+    avail = _rows(measured, series.D.shape[-2])
     P = series.P0.copy()
     for k in range(steps):
         prior[k] = P
-        if measured[k]:
-            K, _ = kalman.gain(P, series.D[k], series.R[k])
+        if avail[k].any():
+            D, R = kalman.select_rows(series.D[k], series.R[k], avail[k])
+            K, _ = kalman.gain(P, D, R)
             if mask is not None:
                 K = K * mask[:, None]
-            P = kalman.joseph(P, K, series.D[k], series.R[k])
+            P = kalman.joseph(P, K, D, R)
             gains[k] = K
         post[k] = P
         if k < steps - 1:
@@ -127,10 +178,11 @@ def true_covariance(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, gains:
     F = np.zeros((nz, nz))
     G = np.vstack([np.eye(nt), S])
     U = np.eye(nz)
+    avail = _rows(measured, truth.D.shape[-2])
     for k in range(steps):
         prior[k] = Z[nt:, nt:]
-        if measured[k]:
-            K = gains[k]
+        if avail[k].any():
+            K = gains[k]  # zero columns for the rows not measured
             Dt, Df = truth.D[k], filt.D[k]
             U[nt:, :nt] = -K @ (Dt - Df @ S)
             U[nt:, nt:] = np.eye(nf) - K @ Df
@@ -162,6 +214,7 @@ class FilterResult:
     cal_sigma_true_prior_deg: np.ndarray
     cal_sigma_true_post_deg: np.ndarray
     series: ModelSeries | None = None  # the filter's own model along the sortie
+    available: np.ndarray | None = None  # (K+1, m) rows the filter fused at each step
 
     def position_sigma(self, which: str = "true") -> tuple[np.ndarray, np.ndarray]:
         run = self.true if which == "true" else self.claimed
@@ -189,10 +242,10 @@ def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = 
     """
     designs = designs or list(DESIGNS.values())
     truth = full_series(s, traj, s.truth.model) if truth is None else truth
-    measured = measurement_schedule(s, traj)
     bearing, rng = traj.bearing_from(model.Station.from_scenario(s))
     out = {}
     for d in designs:
+        measured = design_availability(s, traj, d)
         filt = filter_series(s, traj, d)
         if gains_from is not None:
             claimed = gains_from[d.name]
@@ -200,7 +253,7 @@ def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = 
             claimed = filter_covariance(filt, measured, gain_mask(s, d))
         true = true_covariance(truth, filt, state_selection(s, d), claimed.gains, measured)
         out[d.name] = FilterResult(
-            design=d, t=traj.t, bearing_deg=np.degrees(bearing), measured=measured,
+            design=d, t=traj.t, bearing_deg=np.degrees(bearing), measured=measured.any(axis=1), available=measured,
             claimed=claimed, true=true,
             cal_sigma_prior_deg=cal_sigma_deg(claimed.prior[:, :2, :2], bearing, rng),
             cal_sigma_post_deg=cal_sigma_deg(claimed.post[:, :2, :2], bearing, rng),
@@ -209,6 +262,11 @@ def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = 
             series=filt,
         )
     return out
+
+
+def design_availability(s: Scenario, traj: Trajectory, design: FilterDesign) -> np.ndarray:
+    """(K+1, m) rows ``design`` fuses at each step: what is measured and what it uses."""
+    return availability(s, traj) & row_mask(s, design)
 
 
 def error_budget(s: Scenario, traj: Trajectory, design: FilterDesign | None = None) -> dict[str, np.ndarray]:
@@ -222,25 +280,30 @@ def error_budget(s: Scenario, traj: Trajectory, design: FilterDesign | None = No
     design = design or DESIGNS["20"]
     truth = full_series(s, traj, s.truth.model)
     filt = filter_series(s, traj, design)
-    measured = measurement_schedule(s, traj)
+    measured = design_availability(s, traj, design)
     claimed = filter_covariance(filt, measured, gain_mask(s, design))
     S = state_selection(s, design)
     bearing, rng = traj.bearing_from(model.Station.from_scenario(s))
-    zero_R, zero_P = np.zeros((3, 3)), np.zeros((model.N, model.N))
+    space = model.state_space(s)
+    n, m = space.n, truth.R.shape[-1]
+    zero_R, zero_P = np.zeros((m, m)), np.zeros((n, n))
     zero_Q = np.zeros_like(truth.Qd)
     A = system_matrices(s, traj, s.truth.model)
     dt = float(traj.t[1] - traj.t[0])
     qc = np.diag(model.process_noise_intensity(s))
     p0 = np.diag(truth.P0)
     sources: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    sources["initial INS errors"] = (np.diag(np.where(np.arange(model.N) < 7, p0, 0.0)), zero_Q, zero_R)
-    for i in range(7, model.N):
-        on = np.zeros(model.N)
+    sources["initial INS errors"] = (np.diag(np.where(np.arange(n) < 7, p0, 0.0)), zero_Q, zero_R)
+    for i in range(7, n):
+        on = np.zeros(n)
         on[i] = 1.0
         _, Qd_i = model.discretize(A, np.diag(qc * on), dt)
-        sources[model.STATES[i]] = (np.diag(p0 * on), Qd_i, zero_R)
-    for j, name in enumerate(model.MEASUREMENTS):
-        Rj = np.zeros((3, 3))
+        sources[space.names[i]] = (np.diag(p0 * on), Qd_i, zero_R)
+    names = [nm for kind, rows in measurement_blocks(s) for nm in ROW_NAMES[kind][:rows]]
+    for j, name in enumerate(names):
+        if not measured[:, j].any():
+            continue
+        Rj = np.zeros((m, m))
         Rj[j, j] = truth.R[0][j, j]
         sources[f"{name} noise"] = (zero_P, zero_Q, Rj)
     out = {}

@@ -73,8 +73,17 @@ class SensorConfig:
     azimuth_sigma_rad: float = 3.5e-3
     elevation_sigma_rad: float = 3.5e-3
     azimuth_bias_rad: float = 0.0
-    """Unmodelled resolver azimuth bias in the simulator (paper §6.2 c)."""
+    """Resolver azimuth bias the simulator adds to every reading (paper §6.2 c)."""
+    azimuth_bias_state: str = "off"
+    """Carry the resolver azimuth bias as a state: off (the paper's 20 states), constant (a
+    random constant) or markov (first-order, ``azimuth_bias_state_tau_s``)."""
+    azimuth_bias_state_sigma_rad: float = 3.5e-3
+    """Prior sigma of the azimuth-bias state (one resolver noise sigma)."""
+    azimuth_bias_state_tau_s: float = 3600.0
     measurement_interval_s: float = 30.0
+    target_cycle: list[int] = field(default_factory=lambda: [0])
+    """Which target each successive laser shot is on, cycled: 0 is the VOR station, 1.. the
+    ``[[targets]]`` in order. [0, 1] alternates the VOR and target 1 every interval."""
 
 
 @dataclass
@@ -177,6 +186,64 @@ class FaultConfig:
     """[start, end] s of sortie time a jammer denies GNSS: the receiver reports no fix."""
 
 
+@dataclass(frozen=True)
+class GnssGrade:
+    """Receiver error of one GNSS grade: white noise plus a first-order Gauss-Markov bias per
+    axis (sigma in m, m/s; T in s)."""
+
+    white_horizontal_m: float
+    white_vertical_m: float
+    bias_horizontal_m: float
+    bias_vertical_m: float
+    bias_tau_s: float
+    velocity_mps: float
+
+
+GNSS_GRADES = {
+    # the issue's standalone grade (L1 C/A, no augmentation); vertical about 1.6-2x horizontal,
+    # as the GPS SPS performance standard's 95 % figures (horizontal 8 m, vertical 13 m) are
+    "standalone": GnssGrade(2.5, 4.0, 1.5, 3.0, 300.0, 0.10),
+    # SBAS (WAAS/EGNOS): typical 95 % accuracy 1-2 m horizontal, 2-3 m vertical in the providers'
+    # performance reports; most of it is the slowly varying ionospheric residual
+    "sbas": GnssGrade(0.7, 1.0, 0.5, 0.8, 600.0, 0.05),
+    # RTK fixed: receiver datasheets give ~1 cm + 1 ppm horizontal, ~2 cm vertical, with a
+    # short-correlated multipath part
+    "rtk": GnssGrade(0.02, 0.03, 0.01, 0.02, 60.0, 0.02),
+}
+
+
+@dataclass
+class GnssConfig:
+    """GNSS aiding: a position fix (and optionally velocity) in the same filter framework."""
+
+    enabled: bool = False
+    """Adds the receiver bias states gb_N, gb_E, gb_D to the model and GNSS to the simulator."""
+    grade: str = "standalone"
+    """standalone, sbas or rtk (:data:`GNSS_GRADES`)."""
+    rate_hz: float = 1.0
+    velocity: bool = False
+    """Also fuse the receiver's velocity (white noise of the grade's velocity sigma)."""
+    outages_s: list[float] = field(default_factory=list)
+    """[start, end, start, end, ...] s from the start of the sortie with no GNSS (jamming)."""
+
+    def grade_values(self) -> GnssGrade:
+        return GNSS_GRADES[self.grade]
+
+
+@dataclass
+class TargetConfig:
+    """A surveyed reflector the laser and resolvers can be aimed at: a geodetic position, or
+    an offset from the VOR station (north_m, east_m along the surface, up_m above it)."""
+
+    name: str = ""
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    alt_m: float | None = None
+    north_m: float = 0.0
+    east_m: float = 0.0
+    up_m: float = 0.0
+
+
 @dataclass
 class SimConfig:
     seed: int = 1
@@ -225,6 +292,9 @@ class Scenario:
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     filters: dict[str, FilterSpec] = field(default_factory=dict)
     """User-defined filters by name (``[filters.NAME]``), beside the built-in 20, 12 and 10."""
+    gnss: GnssConfig = field(default_factory=GnssConfig)
+    targets: list[TargetConfig] = field(default_factory=list)
+    """Surveyed reflectors, target 1.. in order (target 0 is the VOR station)."""
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -242,12 +312,14 @@ CHOICES = {
     "filter.reduced_treatment": ("noise", "consider", "drop"),
     "truth.model": ("paper", "full"),
     "truth.ins": ("linear", "nonlinear"),
+    "sensors.azimuth_bias_state": ("off", "constant", "markov"),
+    "gnss.grade": tuple(GNSS_GRADES),
 }
 NON_NEGATIVE_SUFFIXES = ("_sigma", "_sigma_m", "_sigma_mps", "_sigma_rad", "_sigma_deg", "_tol_deg")
 POSITIVE = {
     "orbit.radius_m", "orbit.speed_mps", "orbit.circuits", "filter.step_s",
     "sensors.measurement_interval_s", "earth.gravity", "earth.radius_m", "calibration.bin_deg",
-    "station.receiver_rate_hz", "ins.grade", "sim.runs", "orbit.ellipse_ratio",
+    "station.receiver_rate_hz", "ins.grade", "sim.runs", "orbit.ellipse_ratio", "gnss.rate_hz",
 }
 
 
@@ -302,7 +374,7 @@ def apply_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
         if section_name == "filters":
             _set_filter_key(out, dotted, value)
             continue
-        if not key or not hasattr(out, section_name):
+        if not key or not hasattr(out, section_name) or not dataclasses.is_dataclass(getattr(out, section_name)):
             raise ConfigError(f"unknown scenario key '{dotted}'")
         section = getattr(out, section_name)
         types = _section_types(section)
@@ -338,7 +410,7 @@ def validate(s: Scenario) -> None:
     """Raise :class:`ConfigError` for the first value that makes no physical sense."""
     for section_field in dataclasses.fields(s):
         section = getattr(s, section_field.name)
-        if section_field.name == "filters":
+        if section_field.name == "filters" or not dataclasses.is_dataclass(section):
             continue
         for f in dataclasses.fields(section):
             key = f"{section_field.name}.{f.name}"
@@ -380,12 +452,50 @@ def validate(s: Scenario) -> None:
                               f"{', '.join(CHOICES['filter.reduced_treatment'])}, got {spec.treatment!r}")
         if not spec.noise_scale > 0:
             raise ConfigError(f"filters.{name}.noise_scale: must be positive, got {spec.noise_scale}")
+    if not s.sensors.target_cycle:
+        raise ConfigError("sensors.target_cycle: needs at least one target")
+    for i in s.sensors.target_cycle:
+        if not 0 <= i <= len(s.targets):
+            raise ConfigError(f"sensors.target_cycle: target {i} does not exist (0 is the station, "
+                              f"1..{len(s.targets)} the [[targets]])")
+    out = s.gnss.outages_s
+    if len(out) % 2 or any(b < a for a, b in zip(out[::2], out[1::2], strict=True)):
+        raise ConfigError("gnss.outages_s: expected [start, end, ...] pairs with end >= start")
+    for j, tg in enumerate(s.targets, 1):
+        given = [v is not None for v in (tg.lat_deg, tg.lon_deg)]
+        if any(given) and not all(given):
+            raise ConfigError(f"targets[{j}]: give both lat_deg and lon_deg, or an offset from the station")
+        if tg.lat_deg is not None and not -90.0 < tg.lat_deg < 90.0:
+            raise ConfigError(f"targets[{j}].lat_deg: must lie strictly between -90 and 90, got {tg.lat_deg}")
+
+
+TARGET_TYPES = {"name": str, "lat_deg": float, "lon_deg": float, "alt_m": float, "north_m": float,
+                "east_m": float, "up_m": float}
+
+
+def parse_targets(items: Any) -> list[TargetConfig]:
+    """``[[targets]]`` tables -> :class:`TargetConfig`, naming an unknown key or a wrong type."""
+    if not isinstance(items, list) or not all(isinstance(i, dict) for i in items):
+        raise ConfigError("targets: expected [[targets]] tables")
+    out = []
+    for j, item in enumerate(items, 1):
+        kw = {}
+        for key, value in item.items():
+            if key not in TARGET_TYPES:
+                raise ConfigError(f"unknown scenario key 'targets[{j}].{key}'")
+            kw[key] = _coerce(f"targets[{j}].{key}", value, TARGET_TYPES[key])
+        out.append(TargetConfig(**{"name": f"target {j}", **kw}))
+    return out
 
 
 def from_dict(data: dict[str, Any], base: Scenario | None = None) -> Scenario:
     """Build a scenario from nested TOML-like data, rejecting unknown keys."""
     flat: dict[str, Any] = {}
+    base = _deepcopy(base or Scenario())
     for section, body in data.items():
+        if section == "targets":
+            base.targets = parse_targets(body)
+            continue
         if not isinstance(body, dict):
             raise ConfigError(f"unknown scenario key '{section}' (expected a [section])")
         for key, value in body.items():
@@ -397,7 +507,7 @@ def from_dict(data: dict[str, Any], base: Scenario | None = None) -> Scenario:
                     flat[f"filters.{key}.keep"] = []
                 continue
             flat[f"{section}.{key}"] = value
-    return apply_overrides(base or Scenario(), flat)
+    return apply_overrides(base, flat)
 
 
 def load(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> Scenario:

@@ -19,6 +19,7 @@ import numpy as np
 from . import kalman, model
 from .config import Scenario
 from .filters import FilterDesign, filter_indices, gain_mask, measurement_model, process_constants, process_model
+from .measurements import MeasurementModel, Nav, TargetSight
 
 REACQUIRE_AFTER = 3
 """A component gated this many times in a row means the filter is wrong, not the sensor (the
@@ -50,11 +51,14 @@ def system_matrix_for(s: Scenario, lat: float, v_n: float, v_e: float, f_n: floa
 @dataclass
 class FilterStats:
     updates: int = 0
-    gated: np.ndarray = field(default_factory=lambda: np.zeros(3, int))  # per component, summed over runs
-    last_innovation: np.ndarray | None = None  # (runs, 3)
+    gated: np.ndarray = field(default_factory=lambda: np.zeros(3, int))  # laser components, summed over runs
+    last_innovation: np.ndarray | None = None  # (runs, 3) of the last laser shot
     last_nis: np.ndarray | None = None  # (runs,) normalised innovation squared, accepted components
     fixes: int = 0  # closed-form position fixes made, summed over runs
     fixes_rejected: int = 0  # fixes the following shot contradicted (the fix's shot is excluded)
+    by_kind: dict[str, dict] = field(default_factory=dict)
+    """Per measurement kind other than the laser (GNSS): updates, gated per component, the last
+    innovation and NIS."""
 
 
 class ErrorStateFilter:
@@ -62,6 +66,7 @@ class ErrorStateFilter:
 
     def __init__(self, s: Scenario, design: FilterDesign, runs: int = 1, iterations: int = 8):
         self.s, self.design, self.runs = s, design, runs
+        self.space = model.state_space(s)
         self.index = filter_indices(s, design)
         self.n = len(self.index)
         P0 = model.initial_covariance(s)[np.ix_(self.index, self.index)]
@@ -72,6 +77,7 @@ class ErrorStateFilter:
         self.threshold = kalman.gate_threshold(s.filter.gate_probability)
         self.iterations = iterations
         self.station = model.Station.from_scenario(s)
+        self.sights = [TargetSight.from_scenario(s, i) for i in range(1 + len(s.targets))]
         self.stats = FilterStats()
         self.gated_per_run = np.zeros((runs, 3), int)
         self.streak = np.zeros((runs, 3), int)  # consecutive gated updates per component
@@ -119,9 +125,10 @@ class ErrorStateFilter:
     # ---------------------------------------------------------------- state in model terms
 
     def full_state(self) -> np.ndarray:
-        """Current estimate as a 20-vector per run (zeros for states the filter drops)."""
+        """Current estimate as a vector of the model's states per run (zeros for states the
+        filter drops)."""
         self.flush()
-        x = np.zeros((self.runs, model.N))
+        x = np.zeros((self.runs, self.space.n))
         x[:, self.index] = self.x
         return x
 
@@ -136,8 +143,54 @@ class ErrorStateFilter:
 
     # ---------------------------------------------------------------- measurement update
 
-    def update(self, z: np.ndarray, lat, lon, alt, available: np.ndarray | None = None) -> np.ndarray:
-        """Fuse range, LOS azimuth and LOS elevation ``z`` (runs, 3) taken at INS-indicated
+    def update_with(self, mm: MeasurementModel, z: np.ndarray, nav: Nav,
+                    available: np.ndarray | None = None) -> np.ndarray:
+        """The measurement update for any :mod:`vorcal_link.measurements` model: the entry point
+        for every sensor.
+
+        ``z`` (runs, m) is what the sensor read (a GNSS fix as
+        :func:`vorcal_link.measurements.fix_offset` of the indicated position), ``nav`` the
+        INS-indicated position (runs,) at that instant, ``available`` (runs, m) the components
+        measured at all. Laser shots, on any target, go through :meth:`update` (first fix,
+        confirmation, iterated EKF). Other models are linear in the state: one pass, each
+        component gated alone on the prior. A design that does not use ``mm.kind`` ignores the
+        measurement. Returns the accepted mask (runs, m).
+        """
+        if mm.kind == "laser":
+            return self.update(z, nav.lat, nav.lon, nav.alt, available, target=mm.index)
+        self.flush()
+        m = mm.size
+        z = np.asarray(z, float).reshape(self.runs, m)
+        if not self.design.uses_kind(mm.kind):
+            return np.zeros((self.runs, m), bool)
+        avail = np.ones((self.runs, m), bool) if available is None else np.asarray(available, bool).reshape(self.runs, m)
+        nav = Nav(*(np.broadcast_to(np.asarray(a, float), (self.runs,)) for a in (nav.lat, nav.lon, nav.alt)),
+                  v_n=nav.v_n, v_e=nav.v_e)
+        x_full = np.zeros((self.runs, self.space.n))
+        x_full[:, self.index] = self.x
+        D, R = measurement_model(self.s, self.design, mm.jacobian(x_full, nav), mm.covariance(nav))
+        y = np.where(avail, mm.residual(z, mm.evaluate(x_full, nav)), 0.0)
+        _, S = kalman.gain(self.P, D, R)
+        d2 = y**2 / np.diagonal(S, axis1=-2, axis2=-1)
+        accept = (d2 <= self.threshold) & avail
+        Dm, Rm = kalman.select_rows(D, R, accept)
+        K, _ = kalman.gain(self.P, Dm, Rm)
+        if self.mask is not None:
+            K = K * self.mask[self.index][:, None]
+        self.x = self.x + np.einsum("rij,rj->ri", K, y * accept)
+        self.P = kalman.joseph(self.P, K, Dm, Rm)
+        if not self.design.uses_kind("laser"):  # an absolute fix: nothing else to confirm it with
+            self.fix[accept.all(axis=1)] = CONFIRMED
+        st = self.stats.by_kind.setdefault(mm.kind, {"updates": 0, "gated": np.zeros(m, int)})
+        st["updates"] += 1
+        st["gated"] = st["gated"] + (avail & ~accept).sum(axis=0)
+        st["last_innovation"], st["last_nis"] = y, np.where(accept, d2, 0.0).sum(axis=-1)
+        return accept
+
+    def update(self, z: np.ndarray, lat, lon, alt, available: np.ndarray | None = None,
+               target: int = 0) -> np.ndarray:
+        """Fuse range, LOS azimuth and LOS elevation ``z`` (runs, 3) to ``target`` (0 = the VOR
+        station, 1.. the scenario's ``[[targets]]``, one model for all) taken at INS-indicated
         position ``lat, lon, alt`` (runs,). ``available`` (runs, 3) marks components that were
         measured at all. Returns the accepted mask (runs, 3).
 
@@ -151,15 +204,19 @@ class ErrorStateFilter:
         the prior.
         """
         self.flush()
+        sight = self.sights[target]
         z = np.asarray(z, float).reshape(self.runs, 3)
+        if not self.design.uses_kind("laser"):
+            return np.zeros((self.runs, 3), bool)
         lat, lon, alt = (np.broadcast_to(np.asarray(a, float), (self.runs,)) for a in (lat, lon, alt))
+        nav = Nav(lat, lon, alt)
         avail = np.ones((self.runs, 3), bool) if available is None else np.asarray(available, bool)
         avail = avail.reshape(self.runs, 3)
         lost = (self.streak >= REACQUIRE_AFTER).any(axis=1)
         if lost.any():
             self._reopen(lost)
         if (self.fix == UNCONFIRMED).any():
-            self._confirm(z, lat, lon, alt, avail)
+            self._confirm(sight, z, nav, avail)
         complete = avail[:, 0] & avail[:, 1]
         fixing = (self.fix == NO_FIX) & complete
         # no fix yet and no complete shot: nothing to linearise about, wait for one
@@ -168,17 +225,16 @@ class ErrorStateFilter:
         x_i = x_prior
         if fixing.any():
             x_i = x_prior.copy()
-            x_i[fixing, :2] = model.position_fix(z[fixing], lat[fixing], lon[fixing], alt[fixing], self.station)
+            x_i[fixing, :2] = model.position_fix(z[fixing], lat[fixing], lon[fixing], alt[fixing], sight.target)
         accept = None
+        R_shot = sight.covariance(nav)
         for it in range(self.iterations + 1):
-            x_full = np.zeros((self.runs, model.N))
+            x_full = np.zeros((self.runs, self.space.n))
             x_full[:, self.index] = x_i
-            z_hat = model.expected_measurement(x_full, lat, lon, alt, self.station)
+            z_hat = sight.evaluate(x_full, nav)
             # D at the corrected position: the Jacobian of h about the current estimate
-            clat, clon, calt = model.corrected_position(x_full, lat, lon, alt)
-            D_full = model.measurement_matrix(clat, clon, calt, self.station)
-            D, R = measurement_model(self.s, self.design, D_full)
-            y = model.measurement_residual(z, z_hat) + np.einsum("rij,rj->ri", D, x_i - x_prior)
+            D, R = measurement_model(self.s, self.design, sight.jacobian(x_full, nav), R_shot)
+            y = sight.residual(z, z_hat) + np.einsum("rij,rj->ri", D, x_i - x_prior)
             if it == 0:
                 K, S = kalman.gain(P_prior, D, R)
                 d2 = y**2 / np.diagonal(S, axis1=-2, axis2=-1)
@@ -186,8 +242,8 @@ class ErrorStateFilter:
                 accept[fixing] = avail[fixing]  # a fix defines the position: no prior to gate it on
                 y = np.where(avail, y, 0.0)
                 innovation, nis = y, np.where(accept, d2, 0.0)
-            Dm, ym = D * accept[..., None], y * accept
-            K, _ = kalman.gain(P_prior, Dm, R)
+            (Dm, Rm), ym = kalman.select_rows(D, R, accept), y * accept
+            K, _ = kalman.gain(P_prior, Dm, Rm)
             if self.mask is not None:
                 K = K * self.mask[self.index][:, None]
             x_new = x_prior + np.einsum("rij,rj->ri", K, ym)
@@ -196,7 +252,7 @@ class ErrorStateFilter:
             if moved < RELINEARISE_M:  # the linearisation point did not move: done
                 break
         self.x = x_i
-        self.P = kalman.joseph(P_prior, K, Dm, R)
+        self.P = kalman.joseph(P_prior, K, Dm, Rm)
         self.fix[fixing] = UNCONFIRMED
         self.confirmations[fixing] = 0
         self.stats.fixes += int(fixing.sum())
@@ -209,16 +265,15 @@ class ErrorStateFilter:
         self.stats.last_nis = nis.sum(axis=-1)
         return accept
 
-    def _confirm(self, z: np.ndarray, lat, lon, alt, avail: np.ndarray) -> None:
+    def _confirm(self, sight: TargetSight, z: np.ndarray, nav: Nav, avail: np.ndarray) -> None:
         """Test the shot against an unconfirmed fix: y^T S^-1 y ~ chi2(k) over its k measured
         components, on the prior. Agreeing shots count towards :data:`CONFIRM_SHOTS`; a
         contradicted fix is dropped (its INS covariance re-opened, so this shot fixes anew)."""
         testing = self.fix == UNCONFIRMED
-        x_full = np.zeros((self.runs, model.N))
+        x_full = np.zeros((self.runs, self.space.n))
         x_full[:, self.index] = self.x
-        y = model.measurement_residual(z, model.expected_measurement(x_full, lat, lon, alt, self.station))
-        clat, clon, calt = model.corrected_position(x_full, lat, lon, alt)
-        D, R = measurement_model(self.s, self.design, model.measurement_matrix(clat, clon, calt, self.station))
+        y = sight.residual(z, sight.evaluate(x_full, nav))
+        D, R = measurement_model(self.s, self.design, sight.jacobian(x_full, nav), sight.covariance(nav))
         S = D @ self.P @ np.swapaxes(D, -1, -2) + R
         # components not measured: unit variance and zero innovation, so they add nothing
         off = ~avail

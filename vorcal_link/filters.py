@@ -34,16 +34,34 @@ MAX_SIDE_BY_SIDE = 6
 
 @dataclass(frozen=True)
 class FilterDesign:
-    """A filter: which of the model's states it estimates, and how it treats the rest.
+    """A filter: which of the model's states it estimates, how it treats the rest, and which
+    measurement kinds it fuses (:data:`vorcal_link.measurements.KINDS`).
 
     ``treatment`` None means the scenario's ``filter.reduced_treatment``; ``noise_scale``
-    multiplies the noise that dropped states add under the ``noise`` treatment.
+    multiplies the noise that dropped states add under the ``noise`` treatment. ``keep`` names
+    the paper's states it keeps. The scenario's optional states (azimuth bias, GNSS bias) are
+    kept when the design uses the measurement they belong to, unless ``optional`` lists exactly
+    which to keep (``()`` keeps none: they are treated as dropped states).
     """
 
     name: str
     keep: tuple[str, ...]
     treatment: str | None = None
     noise_scale: float = 1.0
+    uses: tuple[str, ...] = ("laser",)
+    optional: tuple[str, ...] | None = None
+
+    def states(self, space: model.StateSpace) -> tuple[str, ...]:
+        """The states of ``space`` this design estimates, in model order."""
+        wanted = set(self.keep)
+        for name in space.optional:
+            owner = "laser" if name in model.AZIMUTH_BIAS else "gnss"
+            if (name in self.optional) if self.optional is not None else (owner in self.uses):
+                wanted.add(name)
+        return tuple(n for n in space.names if n in wanted)
+
+    def uses_kind(self, kind: str) -> bool:
+        return kind in self.uses
 
     @property
     def n(self) -> int:
@@ -123,18 +141,86 @@ def parse_filters(text: str, s: Scenario | None = None) -> list[FilterDesign]:
 
 @dataclass
 class ModelSeries:
-    """Discrete model along a trajectory: step k goes from t[k] to t[k+1]."""
+    """Discrete model along a trajectory: step k goes from t[k] to t[k+1].
+
+    The measurement rows are the scenario's blocks stacked (:func:`measurement_blocks`): the
+    laser and resolvers (3, on whichever target the schedule aims at, step by step), then GNSS
+    position (3) and velocity (2) where enabled. ``kinds`` names the kind of each row.
+    """
 
     t: np.ndarray  # (K+1,)
     Phi: np.ndarray  # (K, n, n)
     Qd: np.ndarray  # (K, n, n)
-    D: np.ndarray  # (K+1, 3, n)
-    R: np.ndarray  # (K+1, 3, 3)
+    D: np.ndarray  # (K+1, m, n)
+    R: np.ndarray  # (K+1, m, m)
     P0: np.ndarray  # (n, n)
+    kinds: tuple[str, ...] = ("laser",) * 3
 
     @property
     def n(self) -> int:
         return self.P0.shape[-1]
+
+
+def measurement_blocks(s: Scenario) -> list[tuple[str, int]]:
+    """(kind, rows) of the scenario's stacked measurement vector."""
+    out = [("laser", 3)]
+    if s.gnss.enabled:
+        out.append(("gnss", 3))
+        if s.gnss.velocity:
+            out.append(("gnss_velocity", 2))
+    return out
+
+
+def row_kinds(s: Scenario) -> tuple[str, ...]:
+    return tuple(k for k, m in measurement_blocks(s) for _ in range(m))
+
+
+def stacked_measurements(s: Scenario, traj: Trajectory, target_at: np.ndarray | None = None
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """D (K+1, m, n) and R (K+1, m, m) of every row at x = 0 along ``traj``.
+
+    The laser rows at step k are those of the target the schedule aims at then
+    (``target_at``, default :func:`vorcal_link.analysis.laser_targets`). GNSS faster than the
+    filter step is fused as one fix per step of R / (rate x step) (white noise averages; the bias
+    does not, and is a state).
+    """
+    from . import analysis, measurements
+
+    space = model.state_space(s)
+    if target_at is None:
+        target_at = analysis.laser_targets(s, traj)
+    nav = measurements.Nav(traj.lat, traj.lon, traj.alt)
+    D_blocks, R_blocks = [], []
+    sights = {i: measurements.TargetSight.from_scenario(s, i) for i in sorted({0, *s.sensors.target_cycle})}
+    D_laser = np.zeros((len(traj), 3, space.n))
+    for i, sight in sights.items():
+        on = (target_at == i) | ((target_at < 0) & (i == 0))
+        if on.any():
+            D_laser[on] = measurement_matrix_at(sight, traj.take(np.flatnonzero(on)))
+    D_blocks.append(D_laser)
+    R_blocks.append(sights[0].covariance(nav))
+    x0 = np.zeros((len(traj), space.n))
+    per_step = max(1.0, s.gnss.rate_hz * s.filter.step_s)
+    for kind, _ in measurement_blocks(s)[1:]:
+        mm = (measurements.GnssPosition if kind == "gnss" else measurements.GnssVelocity).from_scenario(s)
+        D_blocks.append(mm.jacobian(x0, nav))
+        R_blocks.append(mm.covariance(nav) / per_step)
+    if len(D_blocks) == 1:
+        return D_blocks[0], R_blocks[0]
+    m = sum(b.shape[1] for b in D_blocks)
+    R = np.zeros((len(traj), m, m))
+    a = 0
+    for Rb in R_blocks:
+        R[:, a:a + Rb.shape[-1], a:a + Rb.shape[-1]] = Rb
+        a += Rb.shape[-1]
+    return np.concatenate(D_blocks, axis=1), R
+
+
+def measurement_matrix_at(sight, traj: Trajectory) -> np.ndarray:
+    """D of one target sight at x = 0 along (part of) a trajectory."""
+    from .measurements import measurement_matrix
+
+    return measurement_matrix(traj.lat, traj.lon, traj.alt, sight.target, sight.space)
 
 
 def system_matrices(s: Scenario, traj: Trajectory, which: str, constant: bool = False) -> np.ndarray:
@@ -158,10 +244,8 @@ def full_series(s: Scenario, traj: Trajectory, which: str, constant: bool = Fals
         Phi, Qd = np.broadcast_to(Phi1, A.shape), np.broadcast_to(Qd1, A.shape)
     else:
         Phi, Qd = model.discretize(A, model.process_noise_intensity(s), dt)
-    station = model.Station.from_scenario(s)
-    D = model.measurement_matrix(traj.lat, traj.lon, traj.alt, station)
-    R = np.broadcast_to(model.measurement_noise(s), (len(traj), 3, 3))
-    return ModelSeries(traj.t, Phi, Qd, D, R, model.initial_covariance(s))
+    D, R = stacked_measurements(s, traj)
+    return ModelSeries(traj.t, Phi, Qd, D, R, model.initial_covariance(s), row_kinds(s))
 
 
 def filter_series(s: Scenario, traj: Trajectory, design: FilterDesign) -> ModelSeries:
@@ -174,28 +258,46 @@ def filter_series(s: Scenario, traj: Trajectory, design: FilterDesign) -> ModelS
         Phi, Qd = np.broadcast_to(Phi1[0], steps + Phi1.shape[1:]), np.broadcast_to(Qd1[0], steps + Qd1.shape[1:])
     else:
         Phi, Qd = process_model(s, design, A, dt)
-    station = model.Station.from_scenario(s)
-    D_full = model.measurement_matrix(traj.lat, traj.lon, traj.alt, station)
-    D, R = measurement_model(s, design, D_full)
+    D_full, R_full = stacked_measurements(s, traj)
+    D, R = measurement_model(s, design, D_full, R_full)
     P0 = model.initial_covariance(s)
     k = filter_indices(s, design)
-    return ModelSeries(traj.t, Phi, Qd, D, R, P0[np.ix_(k, k)])
+    return ModelSeries(traj.t, Phi, Qd, D, R, P0[np.ix_(k, k)], row_kinds(s))
+
+
+def row_mask(s: Scenario, design: FilterDesign) -> np.ndarray:
+    """(m,) bool: the rows of the scenario's measurement vector that ``design`` fuses."""
+    return np.array([design.uses_kind(k) for k in row_kinds(s)])
+
+
+def kept_indices(s: Scenario, design: FilterDesign) -> np.ndarray:
+    """Indices in the scenario's state space of the states ``design`` estimates."""
+    space = model.state_space(s)
+    return np.array([space.idx[k] for k in design.states(space)], int)
+
+
+def dropped_indices(s: Scenario, design: FilterDesign) -> np.ndarray:
+    space = model.state_space(s)
+    kept = set(design.states(space))
+    return np.array([i for i, k in enumerate(space.names) if k not in kept], int)
 
 
 def filter_indices(s: Scenario, design: FilterDesign) -> np.ndarray:
-    """Model states the filter carries: its kept states, or all 20 for a consider filter."""
-    if design.n == model.N or treatment(s, design) == "consider":
-        return np.arange(model.N)
-    return design.indices
+    """Model states the filter carries: its kept states, or all of them for a consider filter."""
+    n = model.state_space(s).n
+    k = kept_indices(s, design)
+    if len(k) == n or treatment(s, design) == "consider":
+        return np.arange(n)
+    return k
 
 
 def added_noise(s: Scenario, design: FilterDesign) -> tuple[np.ndarray, np.ndarray]:
     """Equivalent white-noise intensity q_eq and variance sigma^2 of the dropped states, times
     the design's ``noise_scale`` (both zero for the ``drop`` treatment)."""
-    dropped = design.dropped
-    tau, sig = model.markov_parameters(s)
-    tau_all, sig_all = np.ones(model.N), np.zeros(model.N)
-    tau_all[model.MARKOV], sig_all[model.MARKOV] = tau, sig
+    dropped = dropped_indices(s, design)
+    space = model.state_space(s)
+    tau_all, sig_all = np.ones(space.n), np.zeros(space.n)
+    tau_all[space.markov], sig_all[space.markov] = space.tau, space.sigma
     scale = 0.0 if treatment(s, design) == "drop" else design.noise_scale
     q_eq = 2 * sig_all[dropped] ** 2 * np.minimum(tau_all[dropped], s.filter.added_noise_horizon_s)
     return scale * q_eq, scale * sig_all[dropped] ** 2
@@ -215,10 +317,10 @@ class ProcessConstants:
 def process_constants(s: Scenario, design: FilterDesign) -> ProcessConstants:
     Qc = model.process_noise_intensity(s)
     k = filter_indices(s, design)
-    if len(k) == model.N:
+    if len(k) == Qc.shape[-1]:
         return ProcessConstants(k, np.zeros(0, int), Qc, np.zeros(0))
     q_eq, _ = added_noise(s, design)
-    return ProcessConstants(k, design.dropped, Qc[np.ix_(k, k)], q_eq)
+    return ProcessConstants(k, dropped_indices(s, design), Qc[np.ix_(k, k)], q_eq)
 
 
 def process_model(s: Scenario, design: FilterDesign, A: np.ndarray, dt: float,
@@ -241,14 +343,18 @@ def process_model(s: Scenario, design: FilterDesign, A: np.ndarray, dt: float,
     return model.discretize(A_kk, Qc_f, dt)
 
 
-def measurement_model(s: Scenario, design: FilterDesign, D_full: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """D (..., 3, n) and R (..., 3, 3) of ``design``: dropped states that enter the
-    measurements (altitude and range errors) become measurement noise D_d diag(sigma^2) D_d^T."""
-    R = np.broadcast_to(model.measurement_noise(s), D_full.shape[:-2] + (3, 3))
+def measurement_model(s: Scenario, design: FilterDesign, D_full: np.ndarray,
+                      R: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """D (..., m, n) and R (..., m, m) of ``design`` from the model's D_full (..., m, n_model)
+    and R (default the laser's, Table 2): dropped states that enter the measurements (altitude
+    and range errors, a dropped bias) become measurement noise D_d diag(sigma^2) D_d^T."""
+    if R is None:
+        R = model.measurement_noise(s)
+    R = np.broadcast_to(R, D_full.shape[:-2] + R.shape[-2:])
     k = filter_indices(s, design)
-    if len(k) == model.N:
+    if len(k) == D_full.shape[-1]:
         return D_full, R
-    d = design.dropped
+    d = dropped_indices(s, design)
     _, var = added_noise(s, design)
     D_d = D_full[..., :, d]
     return D_full[..., :, k], R + D_d @ (var[:, None] * np.swapaxes(D_d, -1, -2))
@@ -256,14 +362,17 @@ def measurement_model(s: Scenario, design: FilterDesign, D_full: np.ndarray) -> 
 
 def gain_mask(s: Scenario, design: FilterDesign) -> np.ndarray | None:
     """Schmidt-Kalman: zero gain on the dropped states of a consider filter."""
-    if design.n == model.N or treatment(s, design) != "consider":
+    n = model.state_space(s).n
+    kept = kept_indices(s, design)
+    if len(kept) == n or treatment(s, design) != "consider":
         return None
-    return np.isin(np.arange(model.N), design.indices).astype(float)
+    return np.isin(np.arange(n), kept).astype(float)
 
 
 def state_selection(s: Scenario, design: FilterDesign) -> np.ndarray:
-    """S (n x 20): filter state = S @ model state (identity for full and consider filters)."""
+    """S (n_filter x n_model): filter state = S @ model state (identity for full and consider
+    filters)."""
     k = filter_indices(s, design)
-    S = np.zeros((len(k), model.N))
+    S = np.zeros((len(k), model.state_space(s).n))
     S[np.arange(len(k)), k] = 1.0
     return S

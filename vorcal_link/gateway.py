@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from . import asv_sdr, dialect, link, logs, model
+from . import asv_sdr, dialect, link, logs
 from .config import Scenario
 from .decode import make_decoder
 from .filters import FilterDesign
@@ -294,7 +294,8 @@ class Gateway:
                 tr = self.pipeline.tracks[ev["filter"]]
                 x = tr.filt.full_state()[0]
                 sig = np.sqrt(np.clip(np.diagonal(tr.filt.P[0]), 0, None))
-                state = {"t": ev["t"], "filter": ev["filter"], "states": [model.STATES[i] for i in tr.filt.index],
+                names = [tr.filt.space.names[i] for i in tr.filt.index]
+                state = {"t": ev["t"], "filter": ev["filter"], "states": names,
                          "x": x[tr.filt.index], "sigma": sig}
                 self._recorder.write_json(f"/vorcal/filter/{ev['filter']}/state", state, t, "vorcal.FilterState",
                                           STATE_SCHEMA)

@@ -26,6 +26,22 @@ def gain(P: np.ndarray, D: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.nd
     return K, S
 
 
+def select_rows(D: np.ndarray, R: np.ndarray, available: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """D and R with the unavailable rows (``available`` (..., m) False) taken out of the update.
+
+    The row of D is zeroed and R's cross terms with it too, so S is block-diagonal in it and
+    the gain column it gets, P D_i^T / R_ii, is exactly zero: the same update as with the row
+    deleted, at fixed shapes (vectorised over runs whose rows differ).
+    """
+    if available.all():
+        return D, R
+    a = available.astype(float)
+    D = D * a[..., :, None]
+    pair = a[..., :, None] * a[..., None, :]
+    eye = np.eye(R.shape[-1], dtype=bool)
+    return D, np.where(eye, R, R * pair)
+
+
 def joseph(P: np.ndarray, K: np.ndarray, D: np.ndarray, R: np.ndarray) -> np.ndarray:
     """P <- (I - K D) P (I - K D)^T + K R K^T, valid for any gain K, optimal or not."""
     n = P.shape[-1]

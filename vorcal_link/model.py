@@ -15,6 +15,7 @@ functions rather than objects.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.linalg
@@ -34,18 +35,50 @@ N = len(STATES)
 IDX = {name: i for i, name in enumerate(STATES)}
 MARKOV = slice(7, 20)
 MEASUREMENTS: tuple[str, ...] = ("range", "azimuth", "elevation")
+AZIMUTH_BIAS: tuple[str, ...] = ("b_az",)
+"""Optional: resolver azimuth bias (rad), added to every LOS azimuth the resolvers read."""
+GNSS_BIAS: tuple[str, ...] = ("gb_N", "gb_E", "gb_D")
+"""Optional: GNSS receiver position bias (m) per NED axis, first-order Gauss-Markov."""
 UNITS = {
     "dr": "m", "dv": "m/s", "eps": "rad", "nw": "rad/s", "sw": "-", "na": "m/s^2", "sa": "-",
-    "dh1": "m", "dh2": "m", "dR": "m",
+    "dh1": "m", "dh2": "m", "dR": "m", "b_az": "rad", "gb": "m",
 }  # fmt: skip
 
 
-def markov_parameters(s: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """Time constants T (s) and standard deviations sigma of the 13 Markov states (Table 1).
+@dataclass(frozen=True, eq=False)
+class StateSpace:
+    """The error states one scenario carries: the paper's 20, then the optional ones it enables.
 
-    The INS grade multiplies the instrument sigmas, so ``ins.grade = 3`` is the paper's
-    "gyro and accelerometer errors increased by a factor of three".
+    Every state from index 7 on is a first-order Markov process x' = -x/T + w with stationary
+    sigma; T = inf makes it a random constant (no driving noise, P0 = sigma^2). The optional
+    states come after the paper's, so the paper's indices (:data:`IDX`) hold in every space.
     """
+
+    names: tuple[str, ...]
+    tau: np.ndarray  # (n - 7,) time constants of the Markov states, s
+    sigma: np.ndarray  # (n - 7,) their stationary sigmas
+
+    @property
+    def n(self) -> int:
+        return len(self.names)
+
+    @cached_property
+    def idx(self) -> dict[str, int]:
+        return {name: i for i, name in enumerate(self.names)}
+
+    @property
+    def markov(self) -> slice:
+        return slice(7, self.n)
+
+    @property
+    def optional(self) -> tuple[str, ...]:
+        return self.names[N:]
+
+
+def state_space(s: Scenario) -> StateSpace:
+    """The scenario's states: the paper's 20 (Table 1), plus the resolver azimuth bias when
+    ``sensors.azimuth_bias_state`` is constant or markov, plus the GNSS bias per axis when
+    ``gnss.enabled`` (its grade gives sigma and T, see :data:`vorcal_link.config.GNSS_GRADES`)."""
     i, b, sn = s.ins, s.baro, s.sensors
     k = i.grade
     tau = [i.gyro_bias_tau_s] * 3 + [i.gyro_scale_tau_s] * 3 + [i.accel_bias_tau_s] * 2
@@ -53,18 +86,39 @@ def markov_parameters(s: Scenario) -> tuple[np.ndarray, np.ndarray]:
     sig = [k * i.gyro_bias_sigma] * 3 + [k * i.gyro_scale_sigma] * 3
     sig += [k * i.accel_bias_sigma] * 2 + [k * i.accel_scale_sigma] * 2
     sig += [b.h1_sigma_m, b.h2_sigma_m, sn.range_bias_sigma_m]
-    return np.array(tau), np.array(sig)
+    names = STATES
+    if sn.azimuth_bias_state != "off":
+        names += AZIMUTH_BIAS
+        tau.append(np.inf if sn.azimuth_bias_state == "constant" else sn.azimuth_bias_state_tau_s)
+        sig.append(sn.azimuth_bias_state_sigma_rad)
+    if s.gnss.enabled:
+        g = s.gnss.grade_values()
+        names += GNSS_BIAS
+        tau += [g.bias_tau_s] * 3
+        sig += [g.bias_horizontal_m, g.bias_horizontal_m, g.bias_vertical_m]
+    return StateSpace(names, np.array(tau, float), np.array(sig, float))
+
+
+def markov_parameters(s: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Time constants T (s) and standard deviations sigma of the Markov states (Table 1 for
+    the paper's 13, then the scenario's optional states).
+
+    The INS grade multiplies the instrument sigmas, so ``ins.grade = 3`` is the paper's
+    "gyro and accelerometer errors increased by a factor of three".
+    """
+    space = state_space(s)
+    return space.tau, space.sigma
 
 
 def process_noise_intensity(s: Scenario) -> np.ndarray:
-    """Continuous white-noise intensity Q (20x20) with C = I on the Markov states.
+    """Continuous white-noise intensity Q (n x n) with C = I on the Markov states.
 
     A first-order Markov process x' = -x/T + w has stationary variance sigma^2 = q T / 2,
-    so q = 2 sigma^2 / T keeps each state at its Table 1 sigma.
+    so q = 2 sigma^2 / T keeps each state at its Table 1 sigma (0 for a random constant).
     """
-    tau, sig = markov_parameters(s)
-    q = np.zeros(N)
-    q[MARKOV] = 2 * sig**2 / tau
+    space = state_space(s)
+    q = np.zeros(space.n)
+    q[space.markov] = 2 * space.sigma**2 / space.tau
     return np.diag(q)
 
 
@@ -76,13 +130,13 @@ def initial_covariance(s: Scenario) -> np.ndarray:
     """
     i = s.ins
     align = i.grade if i.alignment_scales_with_grade else 1.0
-    _, sig = markov_parameters(s)
-    d = np.zeros(N)
+    space = state_space(s)
+    d = np.zeros(space.n)
     d[0:2] = i.position_sigma_m
     d[2:4] = i.velocity_sigma_mps
     d[4:6] = align * i.tilt_sigma_rad
     d[6] = align * i.heading_sigma_rad
-    d[MARKOV] = sig
+    d[space.markov] = space.sigma
     return np.diag(d**2)
 
 
@@ -104,7 +158,7 @@ def specific_force(lat, v_n, v_e, a_n, a_e, s: Scenario) -> tuple[np.ndarray, np
 
 
 def system_matrix(lat, v_n, v_e, f_n, f_e, s: Scenario, model: str = "paper") -> np.ndarray:
-    """A(t) (..., 20, 20) from INS-indicated latitude, velocity and horizontal specific force.
+    """A(t) (..., n, n) from INS-indicated latitude, velocity and horizontal specific force.
 
     ``paper`` is the published A11/A12 (no Coriolis in the velocity rows); ``full`` adds the
     Coriolis and transport terms of the phi-angle model, and serves as the truth option.
@@ -112,7 +166,8 @@ def system_matrix(lat, v_n, v_e, f_n, f_e, s: Scenario, model: str = "paper") ->
     lat, v_n, v_e, f_n, f_e = np.broadcast_arrays(*(np.asarray(a, float) for a in (lat, v_n, v_e, f_n, f_e)))
     w, g, r = s.earth.rate, s.earth.gravity, s.earth.radius_m
     sl, cl, tl = np.sin(lat), np.cos(lat), np.tan(lat)
-    A = np.zeros(lat.shape + (N, N))
+    space = state_space(s)
+    A = np.zeros(lat.shape + (space.n, space.n))
     ix = IDX
     # wn = navigation-frame rate w_in = w_ie + w_en
     wn_n = w * cl + v_e / r
@@ -161,8 +216,7 @@ def system_matrix(lat, v_n, v_e, f_n, f_e, s: Scenario, model: str = "paper") ->
     elif model != "paper":
         raise ValueError(f"unknown model {model!r}")
 
-    tau, _ = markov_parameters(s)
-    A[..., MARKOV, MARKOV] = np.diag(-1.0 / tau)
+    A[..., space.markov, space.markov] = np.diag(-1.0 / space.tau)  # 0 for a random constant
     return A
 
 
@@ -202,7 +256,7 @@ def discretize(A: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np
     return Phi, 0.5 * (Qd + np.swapaxes(Qd, -1, -2))
 
 
-# --------------------------------------------------------------------------- measurements
+# --------------------------------------------------------------------------- geometry of a target
 
 
 @dataclass(frozen=True)
@@ -223,6 +277,23 @@ class Station:
         return geometry.geodetic_to_ecef(self.lat, self.lon, self.alt)
 
 
+def targets(s: Scenario) -> list[Station]:
+    """Where the laser can be aimed: target 0 is the VOR station, then the scenario's
+    ``[[targets]]`` (geodetic, or an offset from the station: north/east metres along the
+    surface, up above the station; no height means the station's)."""
+    st = Station.from_scenario(s)
+    out = [st]
+    for tg in s.targets:
+        if tg.lat_deg is not None:
+            alt = st.alt + tg.up_m if tg.alt_m is None else tg.alt_m
+            out.append(Station(float(np.radians(tg.lat_deg)), float(np.radians(tg.lon_deg)), float(alt)))
+        else:
+            lat, lon, alt = geometry.offset_to_geodetic(st.lat, st.lon, st.alt, tg.north_m, tg.east_m,
+                                                        (st.alt if tg.alt_m is None else tg.alt_m) + tg.up_m)
+            out.append(Station(float(lat), float(lon), float(alt)))
+    return out
+
+
 def _rotate_small(eps: np.ndarray, u: np.ndarray) -> np.ndarray:
     """exp(-[eps x]) u by Rodrigues' formula, exact for any rotation size."""
     angle = np.linalg.norm(eps, axis=-1, keepdims=True)
@@ -237,29 +308,6 @@ def _rotate_small(eps: np.ndarray, u: np.ndarray) -> np.ndarray:
 def los_angles(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Azimuth (clockwise from north) and elevation (positive up) of NED direction ``u``."""
     return np.arctan2(u[..., 1], u[..., 0]), np.arctan2(-u[..., 2], np.hypot(u[..., 0], u[..., 1]))
-
-
-def expected_measurement(x: np.ndarray, lat, lon, alt, station: Station) -> np.ndarray:
-    """What the laser and resolvers read if the INS errors are ``x`` (..., 20).
-
-    ``lat, lon, alt`` are the INS-indicated position with barometric height. The true position
-    is the indicated one less the position and altitude errors; the range-finder adds its bias;
-    the resolver angles, referred to the INS platform, see the true line of sight rotated by
-    the platform misalignment. Returns (..., 3): slant range (m), LOS azimuth and elevation
-    (rad), line of sight from aircraft to station.
-    """
-    x = np.asarray(x, float)
-    lat, lon, alt = (np.asarray(a, float) for a in (lat, lon, alt))
-    m, n = geometry.radii(lat)
-    lat_t = lat - x[..., IDX["dr_N"]] / (m + alt)
-    lon_t = lon - x[..., IDX["dr_E"]] / ((n + alt) * np.cos(lat))
-    alt_t = alt - x[..., IDX["dh1"]] - x[..., IDX["dh2"]]
-    d = station.ecef - geometry.geodetic_to_ecef(lat_t, lon_t, alt_t)
-    rho = np.einsum("...ij,...j->...i", geometry.ecef_to_ned_matrix(lat_t, lon_t), d)
-    rng = np.linalg.norm(rho, axis=-1)
-    u = _rotate_small(x[..., 4:7], rho / rng[..., None])
-    az, el = los_angles(u)
-    return np.stack([rng + x[..., IDX["dR"]], az, el], axis=-1)
 
 
 def position_fix(z: np.ndarray, lat, lon, alt, station: Station, passes: int = 4) -> np.ndarray:
@@ -302,68 +350,6 @@ def wrap_pi(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def measurement_residual(z: np.ndarray, z_expected: np.ndarray) -> np.ndarray:
-    """z - z_expected with the azimuth difference wrapped to (-pi, pi]."""
-    y = np.asarray(z, float) - z_expected
-    y[..., 1] = wrap_pi(y[..., 1])
-    return y
-
-
-def measurement_matrix(lat, lon, alt, station: Station) -> np.ndarray:
-    """D (..., 3, 20) = d h / d x at x = 0, derived by hand (docs/MODEL.md) and checked
-    against finite differences of :func:`expected_measurement` in the tests.
-
-    With rho the line of sight in NED at the aircraft, u = rho/|rho| and R = |rho|:
-    range: d|rho| = u . dp + dR, with dp = (dr_N, dr_E, -dh);
-    direction: du = (I - u u^T) dp / R + [u x] (eps + dtheta), where dtheta is the rotation of
-    the local-level frame between the indicated and the true position.
-    """
-    lat, lon, alt = np.broadcast_arrays(*(np.asarray(a, float) for a in (lat, lon, alt)))
-    m, n = geometry.radii(lat)
-    d = station.ecef - geometry.geodetic_to_ecef(lat, lon, alt)
-    rho = np.einsum("...ij,...j->...i", geometry.ecef_to_ned_matrix(lat, lon), d)
-    R = np.linalg.norm(rho, axis=-1)
-    u = rho / R[..., None]
-    un, ue, ud = u[..., 0], u[..., 1], u[..., 2]
-    h2 = un**2 + ue**2
-    h = np.sqrt(h2)
-    J = np.zeros(lat.shape + (2, 3))  # d(az, el)/du
-    J[..., 0, 0], J[..., 0, 1] = -ue / h2, un / h2
-    J[..., 1, 0], J[..., 1, 1], J[..., 1, 2] = ud * un / h, ud * ue / h, -h
-    # du/d(dp) and du/d(eps): [u x] eps = -eps x u ... note -[eps x] u = [u x] eps
-    eye = np.eye(3)
-    du_dp = (eye - u[..., :, None] * u[..., None, :]) / R[..., None, None]
-    ux = np.zeros(lat.shape + (3, 3))
-    ux[..., 0, 1], ux[..., 0, 2] = -ud, ue
-    ux[..., 1, 0], ux[..., 1, 2] = ud, -un
-    ux[..., 2, 0], ux[..., 2, 1] = -ue, un
-    # dtheta = Mt @ (dr_N, dr_E): the true frame is rotated from the indicated one
-    Mt = np.zeros(lat.shape + (3, 2))
-    Mt[..., 0, 1] = -1.0 / (n + alt)
-    Mt[..., 1, 0] = 1.0 / (m + alt)
-    Mt[..., 2, 1] = np.tan(lat) / (n + alt)
-    # dp = P @ (dr_N, dr_E, dh)   with dh = dh1 + dh2
-    dp_cols = np.zeros((3, 3))
-    dp_cols[0, 0], dp_cols[1, 1], dp_cols[2, 2] = 1.0, 1.0, -1.0
-    du_dpos = du_dp @ dp_cols  # (..., 3, 3) wrt (dr_N, dr_E, dh)
-    du_dpos[..., :, :2] += ux @ Mt
-
-    D = np.zeros(lat.shape + (3, N))
-    D[..., 0, IDX["dr_N"]] = un
-    D[..., 0, IDX["dr_E"]] = ue
-    D[..., 0, IDX["dh1"]] = -ud
-    D[..., 0, IDX["dh2"]] = -ud
-    D[..., 0, IDX["dR"]] = 1.0
-    ang_pos = J @ du_dpos
-    ang_eps = J @ ux
-    D[..., 1:, IDX["dr_N"]] = ang_pos[..., 0]
-    D[..., 1:, IDX["dr_E"]] = ang_pos[..., 1]
-    D[..., 1:, IDX["dh1"]] = ang_pos[..., 2]
-    D[..., 1:, IDX["dh2"]] = ang_pos[..., 2]
-    D[..., 1:, 4:7] = ang_eps
-    return D
-
-
 def corrected_position(x: np.ndarray, lat, lon, alt) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Indicated position less the estimated errors: the filter's best position."""
     m, n = geometry.radii(np.asarray(lat, float))
@@ -372,3 +358,16 @@ def corrected_position(x: np.ndarray, lat, lon, alt) -> tuple[np.ndarray, np.nda
         lon - x[..., IDX["dr_E"]] / ((n + alt) * np.cos(lat)),
         alt - x[..., IDX["dh1"]] - x[..., IDX["dh2"]],
     )
+
+
+_MOVED = ("expected_measurement", "measurement_matrix", "measurement_residual")
+
+
+def __getattr__(name: str):
+    """The laser and resolver h(x) and D moved to :mod:`vorcal_link.measurements`; these names
+    still resolve here for the callers that read the paper's rows directly."""
+    if name in _MOVED:
+        from . import measurements
+
+        return getattr(measurements, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

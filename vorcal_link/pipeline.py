@@ -721,7 +721,7 @@ class Pipeline:
                 self.vor_samples.append(row)
         dt = np.maximum(t - self.t_filter, 0.0)
         tracks = list(self.tracks.values())
-        x = np.concatenate([np.broadcast_to(tr.filt.full_state(), (len(t), model.N)) for tr in tracks])
+        x = np.concatenate([np.broadcast_to(tr.filt.full_state(), (len(t), tr.filt.space.n)) for tr in tracks])
         P_rr = np.concatenate([position_covariance_after(tr.filt.P, dt) for tr in tracks])
         rep = len(tracks)
         bearing, err, sigma, ned = self._vor_errors(x, P_rr, np.tile(dt, rep), np.tile(radial, rep),
@@ -823,7 +823,7 @@ class Pipeline:
             prof = calibration.Profile(self.s.calibration.bin_deg)
             if len(v):
                 k = np.maximum(np.searchsorted(ts, v[:, 0], side="right") - 1, 0)
-                x = np.zeros((len(k), model.N))
+                x = np.zeros((len(k), tr.filt.space.n))
                 x[:, tr.filt.index] = xs[k]
                 dt = v[:, 0] - ts[k]
                 P_rr = position_covariance_after(Pss[k], dt)
