@@ -329,7 +329,8 @@ class Gateway:
 
     def _states_of(self, name: str) -> int:
         """The dialect names a filter by its number of states (a user's filter too)."""
-        return self.pipeline.tracks[name].filt.design.n
+        filt = self.pipeline.tracks[name].filt
+        return len(filt.design.states(filt.space))
 
     def _forward_event(self, ev: dict) -> None:
         mav = self._forward.mav

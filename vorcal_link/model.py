@@ -15,7 +15,7 @@ functions rather than objects.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 import scipy.linalg
@@ -80,23 +80,33 @@ def state_space(s: Scenario) -> StateSpace:
     ``sensors.azimuth_bias_state`` is constant or markov, plus the GNSS bias per axis when
     ``gnss.enabled`` (its grade gives sigma and T, see :data:`vorcal_link.config.GNSS_GRADES`)."""
     i, b, sn = s.ins, s.baro, s.sensors
-    k = i.grade
-    tau = [i.gyro_bias_tau_s] * 3 + [i.gyro_scale_tau_s] * 3 + [i.accel_bias_tau_s] * 2
-    tau += [i.accel_scale_tau_s] * 2 + [b.h1_tau_s, b.h2_tau_s, sn.range_bias_tau_s]
-    sig = [k * i.gyro_bias_sigma] * 3 + [k * i.gyro_scale_sigma] * 3
-    sig += [k * i.accel_bias_sigma] * 2 + [k * i.accel_scale_sigma] * 2
-    sig += [b.h1_sigma_m, b.h2_sigma_m, sn.range_bias_sigma_m]
+    key = (i.grade, i.gyro_bias_tau_s, i.gyro_scale_tau_s, i.accel_bias_tau_s, i.accel_scale_tau_s,
+           i.gyro_bias_sigma, i.gyro_scale_sigma, i.accel_bias_sigma, i.accel_scale_sigma,
+           b.h1_tau_s, b.h2_tau_s, b.h1_sigma_m, b.h2_sigma_m, sn.range_bias_tau_s, sn.range_bias_sigma_m,
+           sn.azimuth_bias_state, sn.azimuth_bias_state_tau_s, sn.azimuth_bias_state_sigma_rad,
+           s.gnss.enabled and s.gnss.grade_values())
+    return _state_space(key)
+
+
+@lru_cache(maxsize=64)
+def _state_space(key: tuple) -> StateSpace:
+    """Built once per set of values: the filters ask for it at every step."""
+    (k, t_gb, t_gs, t_ab, t_as, s_gb, s_gs, s_ab, s_as, t_h1, t_h2, s_h1, s_h2, t_r, s_r,
+     az_state, az_tau, az_sigma, gnss) = key
+    tau = [t_gb] * 3 + [t_gs] * 3 + [t_ab] * 2 + [t_as] * 2 + [t_h1, t_h2, t_r]
+    sig = [k * s_gb] * 3 + [k * s_gs] * 3 + [k * s_ab] * 2 + [k * s_as] * 2 + [s_h1, s_h2, s_r]
     names = STATES
-    if sn.azimuth_bias_state != "off":
+    if az_state != "off":
         names += AZIMUTH_BIAS
-        tau.append(np.inf if sn.azimuth_bias_state == "constant" else sn.azimuth_bias_state_tau_s)
-        sig.append(sn.azimuth_bias_state_sigma_rad)
-    if s.gnss.enabled:
-        g = s.gnss.grade_values()
+        tau.append(np.inf if az_state == "constant" else az_tau)
+        sig.append(az_sigma)
+    if gnss:
         names += GNSS_BIAS
-        tau += [g.bias_tau_s] * 3
-        sig += [g.bias_horizontal_m, g.bias_horizontal_m, g.bias_vertical_m]
-    return StateSpace(names, np.array(tau, float), np.array(sig, float))
+        tau += [gnss.bias_tau_s] * 3
+        sig += [gnss.bias_horizontal_m, gnss.bias_horizontal_m, gnss.bias_vertical_m]
+    tau_a, sig_a = np.array(tau, float), np.array(sig, float)
+    tau_a.flags.writeable = sig_a.flags.writeable = False  # shared by every caller
+    return StateSpace(names, tau_a, sig_a)
 
 
 def markov_parameters(s: Scenario) -> tuple[np.ndarray, np.ndarray]:
