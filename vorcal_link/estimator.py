@@ -163,7 +163,8 @@ class ErrorStateFilter:
         z = np.asarray(z, float).reshape(self.runs, m)
         if not self.design.uses_kind(mm.kind):
             return np.zeros((self.runs, m), bool)
-        avail = np.ones((self.runs, m), bool) if available is None else np.asarray(available, bool).reshape(self.runs, m)
+        avail = np.ones((self.runs, m), bool) if available is None else np.asarray(available, bool)
+        avail = avail.reshape(self.runs, m)
         nav = Nav(*(np.broadcast_to(np.asarray(a, float), (self.runs,)) for a in (nav.lat, nav.lon, nav.alt)),
                   v_n=nav.v_n, v_e=nav.v_e)
         x_full = np.zeros((self.runs, self.space.n))
