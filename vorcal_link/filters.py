@@ -52,13 +52,15 @@ class FilterDesign:
     optional: tuple[str, ...] | None = None
 
     def states(self, space: model.StateSpace) -> tuple[str, ...]:
-        """The states of ``space`` this design estimates, in model order."""
-        wanted = set(self.keep)
+        """The states of ``space`` this design estimates: ``keep`` in its order, then the
+        optional states it keeps in model order."""
+        extra = []
         for name in space.optional:
             owner = "laser" if name in model.AZIMUTH_BIAS else "gnss"
-            if (name in self.optional) if self.optional is not None else (owner in self.uses):
-                wanted.add(name)
-        return tuple(n for n in space.names if n in wanted)
+            wanted = (name in self.optional) if self.optional is not None else (owner in self.uses)
+            if wanted and name not in self.keep:
+                extra.append(name)
+        return tuple(k for k in self.keep if k in space.idx) + tuple(extra)
 
     def uses_kind(self, kind: str) -> bool:
         return kind in self.uses
