@@ -673,12 +673,12 @@ class Pipeline:
         return "VOR station" if target == 0 else f"target {target}"
 
     def _has_target(self, target: int) -> bool:
-        return target == 0
+        return 0 <= target <= len(self.s.targets)
 
     @staticmethod
     def _update_shot(f: ErrorStateFilter, z, lat, lon, alt, available, target: int):
         """A laser shot through the measurement model of its target."""
-        return f.update(z, lat, lon, alt, available=available)
+        return f.update(z, lat, lon, alt, available=available, target=target)
 
     def _status(self, tr: Track, t: float, lat, lon, alt, true_pos) -> None:
         f = tr.filt
