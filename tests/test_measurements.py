@@ -163,9 +163,11 @@ def test_update_with_gnss_equals_filterpy():
 
 
 def test_a_design_that_does_not_use_a_kind_ignores_it():
-    s = Scenario().replace(**{"gnss.enabled": True})
+    s = Scenario().replace(**{"gnss.enabled": True, "filter.reduced_treatment": "noise"})
+    assert ErrorStateFilter(s, DESIGNS["20"]).n == 20, "the laser-only design leaves the GNSS bias out"
+    s = s.replace(**{"filter.reduced_treatment": "consider"})  # carried, never updated
     f = ErrorStateFilter(s, DESIGNS["20"])
-    assert f.n == 20, "the laser-only design leaves the GNSS bias out"
+    assert f.n == 23 and f.mask is not None and not f.mask[20:].any()
     P = f.P.copy()
     assert not f.update_with(GnssPosition.from_scenario(s), np.ones((1, 3)), geometries(s, 1)).any()
     np.testing.assert_array_equal(f.P, P)
