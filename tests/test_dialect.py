@@ -53,6 +53,7 @@ SAMPLES = {
         sigma_deg=0.125,
         bin_index=36,
         count=65535,
+        validity=2,
     ),
 }
 

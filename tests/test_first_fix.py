@@ -158,3 +158,25 @@ def test_no_fix_without_range_and_azimuth():
     assert np.sqrt(f.P[0, 0, 0]) == pytest.approx(S.ins.position_sigma_m)
     f.update(z, lat, lon, alt)
     assert f.fix[0] == UNCONFIRMED and np.abs(f.x[0, :2] - x[:2]).max() < 2.0
+
+
+def test_profile_bin_is_ok_only_if_every_point_is():
+    from vorcal_link.calibration import Profile
+
+    p = Profile(10.0)
+    p.add([5.0, 6.0, 15.0], [0.1, 0.2, 0.3], [0.1, 0.1, 0.1])
+    p.add([7.0, 25.0, 26.0], [0.1, 0.2, 0.3], [0.1, 0.1, 0.1], "bridged")
+    p.add([27.0], [0.1], [0.1], "inconsistent")
+    v = p.table()["validity"]
+    assert list(v[:4]) == ["bridged", "ok", "bridged", "ok"]  # the commonest state not ok wins
+    assert p.table()["count"][0] == 3
+
+
+def test_forwarded_profile_point_carries_its_validity():
+    from vorcal_link import dialect
+
+    mod = dialect.load()
+    mav = mod.MAVLink(None)
+    msg = mav.vorcal_profile_point_encode(1, 20, 10.0, 0.1, 0.05, 1, 3, mod.VORCAL_PROFILE_VALIDITY_BRIDGED)
+    back = mod.MAVLink(None).decode(bytearray(msg.pack(mav)))
+    assert back.validity == 3 and back.count == 3

@@ -32,16 +32,17 @@ def messages():
     return out
 
 
-def run(messages, gap_s: float = 0.0, with_ins: bool = False):
-    """sigma_cal of the 20- and 10-state filters after each shot: {filter: {t: sigma}}, and the
-    pipeline. Messages in [GAP_FROM, GAP_FROM + gap_s) are lost (all of them, or with_ins: all
-    but the INS)."""
+def run(messages, gap_s: float = 0.0, with_ins: bool = False, kept: set[str] | None = None):
+    """sigma_cal of the 20- and 10-state filters after each shot: {filter: {t: sigma}}, the
+    events and the pipeline. Messages in [GAP_FROM, GAP_FROM + gap_s) are lost: all of them,
+    with_ins all but the INS, or all but the ``kept`` types."""
+    kept = kept if kept is not None else INS_TYPES if with_ins else set()
     p = Pipeline(S, [DESIGNS["20"], DESIGNS["10"]])
     sigma: dict[str, dict[float, float]] = {"20": {}, "10": {}}
     events = []
     batch = []
     for t, m in messages:
-        if GAP_FROM <= t < GAP_FROM + gap_s and not (with_ins and m.get_type() in INS_TYPES):
+        if GAP_FROM <= t < GAP_FROM + gap_s and m.get_type() not in kept:
             continue
         batch.append(m)
         if len(batch) >= 200:
@@ -143,3 +144,50 @@ def test_the_smoother_does_not_smooth_across_a_reacquisition(messages):
     np.testing.assert_array_equal(xs[b - 1], x[b - 1])
     assert np.abs(xs[: b - 40, :2] - x[: b - 40, :2]).max() > 1.0  # smoothed before that
     assert np.isfinite(p.smoothed_profiles()["20"]["error_deg"]).sum() >= 10
+
+
+# ----------------------------------------------------------------------- validity of bins
+
+
+def test_outage_points_are_bridged_and_left_out_of_the_fit(messages):
+    """Laser shots lost for 140 s, the INS and the VOR receiver running: the points in between
+    are `bridged`, so are their bins; the report fits and judges only the ok bins and says how
+    many it left out."""
+    from vorcal_link import process
+
+    _, events, p = run(messages, 140.0, kept=INS_TYPES | {"VORCAL_VOR_RADIAL"})
+    pts = [e for e in events if e["type"] == "profile_point" and e["filter"] == "20"]
+    assert {e["validity"] for e in pts} == {"reacquiring", "ok", "bridged"}
+    bridged = [e for e in pts if e["validity"] == "bridged"]
+    # an outage is declared after 2.5 shot intervals without a shot, and ends with the next shot
+    assert min(e["t"] for e in bridged) > GAP_FROM + 2.5 * 30 - 30
+    assert max(e["t"] for e in bridged) < GAP_FROM + 140.0 + 30
+    tab = p.profile_tables()["20"]
+    flagged = tab["validity"] == "bridged"
+    assert flagged.sum() >= 3 and (tab["validity"][~flagged] == "ok").all()
+    doc = process.summarise(p, smoothed=False)
+    f = doc["filters"]["20"]
+    assert f["left_out_filtered"] == {"reacquiring": 0, "inconsistent": 0, "bridged": int(flagged.sum())}
+    md = process.markdown(doc)
+    assert f"{int(flagged.sum())} bins left out of the harmonic fit and the tolerance verdict" in md
+    # the fit is the fit of the ok bins alone
+    from vorcal_link import calibration
+
+    ok = np.isfinite(tab["error_deg"]) & ~flagged
+    want = calibration.harmonic_fit(tab["bearing_deg"][ok], tab["error_deg"][ok])
+    assert f["fit_filtered"]["alignment_deg"] == pytest.approx(want.alignment_deg)
+
+
+def test_a_filter_that_believes_its_sensors_too_much_is_flagged_inconsistent(messages):
+    """The same sortie to a gateway that takes the range-finder for ten times better than it is:
+    the windowed NIS leaves its bounds and the points and bins are `inconsistent`, while the
+    honest filter's never are (a test that cannot pass by flagging everything)."""
+    s = S.replace(**{"sensors.range_sigma_m": 0.5})
+    p = Pipeline(s, [DESIGNS["20"]])
+    events = [e for i in range(0, len(messages), 200) for e in p.feed_many([m for _, m in messages[i:i + 200]])]
+    pts = [e["validity"] for e in events if e["type"] == "profile_point"]
+    assert pts.count("inconsistent") > len(pts) / 3
+    assert (p.profile_tables()["20"]["validity"] == "inconsistent").sum() >= 5
+    honest = Pipeline(S, [DESIGNS["20"]])
+    events = [e for i in range(0, len(messages), 200) for e in honest.feed_many([m for _, m in messages[i:i + 200]])]
+    assert "inconsistent" not in {e["validity"] for e in events if e["type"] == "profile_point"}

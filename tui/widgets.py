@@ -66,7 +66,8 @@ class ProfilePlot(SafePlot):
 
     # each series has its own glyph, so the legend reads without colour too
     TRUTH_MARK = "•"
-    LEGEND = ("[cyan]▞ estimate[/]  [blue]⣀ ±1σ[/]  {truth}[yellow]─ alignment[/]  [red]─ bends[/]")
+    LEGEND = ("[cyan]▞ estimate[/]  [magenta]x not ok[/]  [blue]⣀ ±1σ[/]  {truth}[yellow]─ alignment[/]  "
+              "[red]─ bends[/]")
 
     def show(self, filter_name: str, profile: dict[str, np.ndarray] | None,
              tolerances: Sequence[tuple[str, float]], truth: tuple[np.ndarray, np.ndarray] | None) -> None:
@@ -91,7 +92,10 @@ class ProfilePlot(SafePlot):
                 # the band first, so the estimate is drawn on top of it
                 plt.plot(b, e + sig, marker="braille", color="blue")
                 plt.plot(b, e - sig, marker="braille", color="blue")
-                plt.scatter(b, e, marker="hd", color="cyan")
+                valid = profile.get("validity", np.full(len(filled), "ok"))[filled] == "ok"
+                plt.scatter(b[valid], e[valid], marker="hd", color="cyan")
+                if not valid.all():  # bridged or inconsistent bins: left out of the fit and verdict
+                    plt.scatter(b[~valid], e[~valid], marker="x", color="magenta")
                 # scale to the credible bins: one bin from before the first fix (sigma of
                 # degrees) would otherwise squash the rest; it is still drawn, off the edge
                 credible = sig < max(v for _, v in tolerances) if tolerances else np.isfinite(sig)
@@ -256,6 +260,12 @@ class SortiePanel(Static):
             ("elapsed  ", "dim"), clock(snap.elapsed_s), ("   msgs ", "dim"), f"{snap.messages:,}\n",
             ("bins     ", "dim"), f"{filled} of {bins_total} ({filter_label(selected)})\n",
         )
+        if prof is not None and "validity" in prof:
+            bad = prof["validity"][prof["count"] > 0]
+            bad = {v: int((bad == v).sum()) for v in ("bridged", "inconsistent") if (bad == v).any()}
+            if bad:  # left out of the fit and the verdict
+                t.append_text(Text.assemble(("not ok   ", "dim"), (", ".join(f"{n} {v}" for v, n in bad.items()),
+                                                                   "magenta"), "\n"))
         t.append_text(aiding_text(snap))
         if snap.paused:
             t.append("PAUSED: press p to resume\n", style="bold yellow")

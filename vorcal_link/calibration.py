@@ -17,6 +17,9 @@ import numpy as np
 from .config import CalibrationConfig
 
 HARMONICS = (2, 4, 8)  # duantal, quadrantal, octantal
+VALIDITY = ("ok", "reacquiring", "inconsistent", "bridged")
+"""A point's or bin's validity (vorcal_link.pipeline says when each applies). A bin is ok only if
+every point in it is; otherwise it takes the state most of its other points had."""
 
 
 def wrap_deg(a):
@@ -43,15 +46,17 @@ class Profile:
         self.sum = np.zeros(self.n_bins)
         self.sum_sq = np.zeros(self.n_bins)
         self.sum_cal_var = np.zeros(self.n_bins)
+        self.by_validity = np.zeros((self.n_bins, len(VALIDITY)), int)
 
     def bin_of(self, bearing_deg) -> np.ndarray:
         return (np.floor(np.mod(bearing_deg, 360.0) / self.bin_deg).astype(int)) % self.n_bins
 
-    def add(self, bearing_deg, error_deg, cal_sigma_deg) -> np.ndarray:
-        """Add samples (scalars or arrays); returns their bin indices."""
+    def add(self, bearing_deg, error_deg, cal_sigma_deg, validity: str = "ok") -> np.ndarray:
+        """Add samples (scalars or arrays) of one ``validity``; returns their bin indices."""
         b = np.atleast_1d(self.bin_of(bearing_deg))
         e = np.atleast_1d(np.asarray(error_deg, float))
         c = np.atleast_1d(np.asarray(cal_sigma_deg, float))
+        np.add.at(self.by_validity[:, VALIDITY.index(validity)], b, 1)
         np.add.at(self.count, b, 1)
         np.add.at(self.sum, b, e)
         np.add.at(self.sum_sq, b, e**2)
@@ -74,7 +79,14 @@ class Profile:
             "error_deg": mean,
             "sigma_deg": np.where(self.count > 0, sigma, np.nan),
             "scatter_deg": np.where(self.count > 1, np.sqrt(np.maximum(var, 0.0)), np.nan),
+            "validity": self.validity(),
         }
+
+    def validity(self) -> np.ndarray:
+        """Per bin: ok if every point is ok (or the bin is empty), else its commonest other state."""
+        bad = self.by_validity[:, 1:]
+        worst = np.array(VALIDITY[1:])[np.argmax(bad, axis=1)]
+        return np.where(bad.sum(axis=1) > 0, worst, "ok").astype(object)
 
     def filled(self) -> int:
         return int((self.count > 0).sum())

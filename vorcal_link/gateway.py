@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from . import asv_sdr, dialect, link, logs
+from . import asv_sdr, calibration, dialect, link, logs
 from .config import Scenario
 from .decode import make_decoder
 from .filters import FilterDesign
@@ -343,7 +343,7 @@ class Gateway:
         elif ev["type"] == "profile_point":
             link.send(self._forward, mav.vorcal_profile_point_encode(
                 t_us, self._states_of(ev["filter"]), ev["bearing_deg"], ev["error_deg"], ev["sigma_deg"], ev["bin"],
-                min(ev["count"], 65535)))
+                min(ev["count"], 65535), calibration.VALIDITY.index(ev.get("validity", "ok"))))
 
     def _notice(self, level: str, text: str) -> None:
         ev = {"type": "notice", "t": self.pipeline.t_last, "level": level, "text": text}

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from . import asv_sdr, attitude, calibration, geometry, gnss, model
+from . import asv_sdr, attitude, calibration, geometry, gnss, kalman, model
 from .analysis import cal_sigma_deg
 from .config import Scenario
 from .estimator import REACQUIRE_AFTER, ErrorStateFilter, system_matrix_for
@@ -49,6 +49,15 @@ EXTRAPOLATE_S = 0.25
 (10 Hz positions: 0.1 s at 1.3 m/s^2 is 7 mm off a straight line), rather than waiting for the
 next INS sample: that keeps the live latency to the compute time."""
 OUTAGE_FACTOR = 2.5
+VALIDITY = calibration.VALIDITY
+"""Validity of a profile point and bin: ok; reacquiring (no confirmed position fix: not binned);
+inconsistent (the filter's windowed NIS outside its chi-square bounds); bridged (no laser shot
+for longer than an outage, the INS carrying the filter)."""
+NIS_WINDOW_P = 0.999
+"""Two-sided probability of the windowed-NIS bounds: a consistent filter is flagged about once
+in a thousand windows."""
+NIS_WINDOW_MIN_SHOTS = 5
+
 MAX_INS_GAP_S = 10.0
 """Longest stretch without an INS position that a propagation step may interpolate across. Over
 10 s on a 10 km orbit the interpolated velocity's mean acceleration is the true mean to 0.1 %;
@@ -245,6 +254,9 @@ class Track:
     reacquired_noted: int = 0
     fixes_rejected_noted: int = 0
     confirmed_noted: bool = False
+    inconsistent: bool = False  # windowed NIS outside its bounds at the last shot
+    reacquiring_spans: list = field(default_factory=list)  # [t0, t1] of VOR samples without a confirmed fix
+    reacquiring_open: bool = False
 
 
 class Pipeline:
@@ -603,8 +615,11 @@ class Pipeline:
         for tr in self.tracks.values():
             f = tr.filt
             f.flush()
+            reopened = int(f.fixes_rejected[0] + f.reacquired[0])
             accept = self._update_shot(f, np.where(available, z, 0.0)[None], lat, lon, alt, available[None], target)
             if self.keep_history:
+                if f.fixes_rejected[0] + f.reacquired[0] > reopened:
+                    tr.history.add_break()  # the covariance was re-opened: nothing smoothed across
                 self._record_one(tr, t)
             if f.reacquired[0] > tr.reacquired_noted:
                 tr.reacquired_noted = int(f.reacquired[0])
@@ -615,8 +630,35 @@ class Pipeline:
             if rejected.any():
                 names = ", ".join(n for n, r in zip(model.MEASUREMENTS, rejected, strict=True) if r)
                 self._notice(t, "warning", f"{f.name}-state filter gated an outlier ({names})")
-            tr.nis_window.append((f.stats.last_nis[0], int(accept[0].sum())))
+            if f.confirmed[0]:
+                tr.nis_window.append((f.stats.last_nis[0], int(accept[0].sum())))
+            else:  # a fix's NIS is taken on the 3 km prior: it says nothing of consistency
+                tr.nis_window.clear()
+            tr.inconsistent = self._nis_outside(tr)
             self._status(tr, t, lat, lon, alt, true_pos)
+
+    @staticmethod
+    def _nis_outside(tr: Track) -> bool:
+        """The windowed NIS sum against chi2(dof): outside its two-sided NIS_WINDOW_P bounds?"""
+        if len(tr.nis_window) < NIS_WINDOW_MIN_SHOTS:
+            return False
+        nis = sum(n for n, _ in tr.nis_window)
+        dof = sum(d for _, d in tr.nis_window)
+        if dof == 0:
+            return False
+        lo = kalman.gate_threshold((1 - NIS_WINDOW_P) / 2, dof)  # the (1 - p)/2 quantile of chi2(dof)
+        hi = kalman.gate_threshold((1 + NIS_WINDOW_P) / 2, dof)
+        return not lo <= nis <= hi
+
+    def validity(self, tr: Track) -> str:
+        """The validity a profile point from this filter gets now (see VALIDITY)."""
+        if not tr.filt.confirmed[0]:
+            return "reacquiring"
+        if tr.inconsistent:
+            return "inconsistent"
+        if self.in_outage:
+            return "bridged"
+        return "ok"
 
     def _note_fix(self, tr: Track, t: float) -> None:
         """Notices for the first fix: contradicted (its shot excluded) or confirmed."""
@@ -730,11 +772,17 @@ class Pipeline:
         for j, tr in enumerate(tracks):
             b, e, sg = bearing[j * n:(j + 1) * n], err[j * n:(j + 1) * n], sigma[j * n:(j + 1) * n]
             b_deg = np.degrees(b)
-            confirmed = bool(tr.filt.confirmed[0])
-            validity = "ok" if confirmed else "reacquiring"
-            use = (sg <= self.s.calibration.max_point_sigma_deg) & confirmed
+            validity = self.validity(tr)
+            if validity != "reacquiring":
+                tr.reacquiring_open = False
+            elif tr.reacquiring_open:
+                tr.reacquiring_spans[-1][1] = float(t[-1])
+            else:
+                tr.reacquiring_spans.append([float(t[0]), float(t[-1])])
+                tr.reacquiring_open = True
+            use = (sg <= self.s.calibration.max_point_sigma_deg) & (validity != "reacquiring")
             idx = tr.profile.bin_of(b_deg)
-            tr.profile.add(b_deg[use], e[use], sg[use])
+            tr.profile.add(b_deg[use], e[use], sg[use], validity)
             counts = tr.profile.count[idx]
             truth = None
             if self.truth_profile is not None:
@@ -829,8 +877,11 @@ class Pipeline:
                 P_rr = position_covariance_after(Pss[k], dt)
                 bearing, err, sigma, _ = self._vor_errors(x, P_rr, dt, v[:, 1], v[:, 2], v[:, 3], v[:, 4])
                 use = sigma <= self.s.calibration.max_point_sigma_deg
+                for t0, t1 in tr.reacquiring_spans:  # as in the filtered profile: no confirmed fix
+                    use &= ~((v[:, 0] >= t0) & (v[:, 0] <= t1))
                 prof.add(np.degrees(bearing[use]), err[use], sigma[use])
             out[name] = prof.table()
+            out[name]["validity"] = np.where(prof.count > 0, tr.profile.validity(), "ok").astype(object)
         return out
 
 

@@ -33,10 +33,17 @@ def summarise(pipeline: Pipeline, smoothed: bool) -> dict:
         for key, tab in (("filtered", table), ("smoothed", smooth.get(name))):
             if tab is None or not np.isfinite(tab["error_deg"]).any():
                 continue
-            ok = np.isfinite(tab["error_deg"])
+            filled = np.isfinite(tab["error_deg"])
+            ok = filled & (tab["validity"] == "ok")
+            entry[f"left_out_{key}"] = {v: int(np.sum(filled & (tab["validity"] == v)))
+                                        for v in calibration.VALIDITY[1:]}
+            if not ok.any():
+                continue
             fit = calibration.harmonic_fit(tab["bearing_deg"][ok], tab["error_deg"][ok])
             entry[f"fit_{key}"] = fit.__dict__
-            entry[f"tolerances_{key}"] = calibration.tolerance_check(fit, tab, s.calibration)
+            verdict_tab = {k: np.where(ok, v, np.nan) if k in ("error_deg", "scatter_deg") else v
+                           for k, v in tab.items()}  # bins not ok are not judged either
+            entry[f"tolerances_{key}"] = calibration.tolerance_check(fit, verdict_tab, s.calibration)
         st = tr.status
         entry["status"] = None if st is None else st.__dict__
         entry["bins_filled"] = tr.profile.filled()
@@ -130,8 +137,12 @@ def markdown(doc: dict) -> str:
             fit, tol = f.get(f"fit_{key}"), f.get(f"tolerances_{key}")
             if fit is None:
                 continue
-            lines += ["", f"## {filter_label(name)} filter, {key} profile", "",
-                      f"Alignment {fit['alignment_deg']:+.3f} deg; " + ", ".join(
+            lines += ["", f"## {filter_label(name)} filter, {key} profile", ""]
+            left = {k: n for k, n in (f.get(f"left_out_{key}") or {}).items() if n}
+            if left:
+                lines += [f"{sum(left.values())} bins left out of the harmonic fit and the tolerance verdict: "
+                          + ", ".join(f"{n} {VALIDITY_WORDS[k]}" for k, n in left.items()) + ".", ""]
+            lines += [f"Alignment {fit['alignment_deg']:+.3f} deg; " + ", ".join(
                           f"{k}-cycle {fit['amplitudes_deg'][k]:.3f} deg at {fit['phases_deg'][k]:.0f} deg"
                           for k in fit["amplitudes_deg"]) + f"; residual rms {fit['residual_rms_deg']:.3f} deg.", ""]
             lines.append(report.markdown_table(
@@ -140,6 +151,12 @@ def markdown(doc: dict) -> str:
             break
     return "\n".join(lines) + "\n"
 
+
+VALIDITY_WORDS = {
+    "reacquiring": "reacquiring (no confirmed position fix)",
+    "inconsistent": "inconsistent (the filter's innovations outside their chi-square bounds)",
+    "bridged": "bridged (no laser shot for longer than an outage; the INS carried the filter)",
+}
 
 MODEL_WORDS = {"full": "the full error model (with Coriolis and transport terms)",
                "paper": "the paper's error model (A11 as published, without Coriolis terms)"}

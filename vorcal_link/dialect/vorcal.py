@@ -416,6 +416,20 @@ enums["VORCAL_FILTER_FLAGS"][128] = EnumEntry("VORCAL_FILTER_FLAGS_SIMULATED", "
 VORCAL_FILTER_FLAGS_ENUM_END = 129
 enums["VORCAL_FILTER_FLAGS"][129] = EnumEntry("VORCAL_FILTER_FLAGS_ENUM_END", """""")
 
+# VORCAL_PROFILE_VALIDITY
+enums["VORCAL_PROFILE_VALIDITY"] = Enum()
+enums["VORCAL_PROFILE_VALIDITY"].bitmask = False
+VORCAL_PROFILE_VALIDITY_OK = 0
+enums["VORCAL_PROFILE_VALIDITY"][0] = EnumEntry("VORCAL_PROFILE_VALIDITY_OK", """Confirmed position fix, consistent innovations, laser shots arriving.""")
+VORCAL_PROFILE_VALIDITY_REACQUIRING = 1
+enums["VORCAL_PROFILE_VALIDITY"][1] = EnumEntry("VORCAL_PROFILE_VALIDITY_REACQUIRING", """No confirmed position fix yet (start, or after a gap or repeated gating); not binned.""")
+VORCAL_PROFILE_VALIDITY_INCONSISTENT = 2
+enums["VORCAL_PROFILE_VALIDITY"][2] = EnumEntry("VORCAL_PROFILE_VALIDITY_INCONSISTENT", """The filter's windowed normalised innovations lie outside their chi-square bounds.""")
+VORCAL_PROFILE_VALIDITY_BRIDGED = 3
+enums["VORCAL_PROFILE_VALIDITY"][3] = EnumEntry("VORCAL_PROFILE_VALIDITY_BRIDGED", """No laser shot for longer than an outage: the INS carries the filter across.""")
+VORCAL_PROFILE_VALIDITY_ENUM_END = 4
+enums["VORCAL_PROFILE_VALIDITY"][4] = EnumEntry("VORCAL_PROFILE_VALIDITY_ENUM_END", """""")
+
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
 enums["HL_FAILURE_FLAG"].bitmask = True
@@ -6792,22 +6806,22 @@ class MAVLink_vorcal_profile_point_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_VORCAL_PROFILE_POINT
     msgname = "VORCAL_PROFILE_POINT"
-    fieldnames = ["time_usec", "filter_states", "bearing_deg", "error_deg", "sigma_deg", "bin_index", "count"]
-    ordered_fieldnames = ["time_usec", "bearing_deg", "error_deg", "sigma_deg", "bin_index", "count", "filter_states"]
-    fieldtypes = ["uint64_t", "uint8_t", "float", "float", "float", "uint16_t", "uint16_t"]
+    fieldnames = ["time_usec", "filter_states", "bearing_deg", "error_deg", "sigma_deg", "bin_index", "count", "validity"]
+    ordered_fieldnames = ["time_usec", "bearing_deg", "error_deg", "sigma_deg", "bin_index", "count", "filter_states", "validity"]
+    fieldtypes = ["uint64_t", "uint8_t", "float", "float", "float", "uint16_t", "uint16_t", "uint8_t"]
     fielddisplays_by_name: Dict[str, str] = {}
-    fieldenums_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {"validity": "VORCAL_PROFILE_VALIDITY"}
     fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "bearing_deg": "deg", "error_deg": "deg", "sigma_deg": "deg"}
-    native_format = bytearray(b"<QfffHHB")
-    orders = [0, 6, 1, 2, 3, 4, 5]
-    lengths = [1, 1, 1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0, 0, 0, 0]
+    native_format = bytearray(b"<QfffHHBB")
+    orders = [0, 6, 1, 2, 3, 4, 5, 7]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0]
     crc_extra = 112
-    unpacker = struct.Struct("<QfffHHB")
+    unpacker = struct.Struct("<QfffHHBB")
     instance_field = "filter_states"
     instance_offset = 24
 
-    def __init__(self, time_usec: int, filter_states: int, bearing_deg: float, error_deg: float, sigma_deg: float, bin_index: int, count: int):
+    def __init__(self, time_usec: int, filter_states: int, bearing_deg: float, error_deg: float, sigma_deg: float, bin_index: int, count: int, validity: int = 0):
         MAVLink_message.__init__(self, MAVLink_vorcal_profile_point_message.id, MAVLink_vorcal_profile_point_message.msgname)
         self._fieldnames = MAVLink_vorcal_profile_point_message.fieldnames
         self._instance_field = MAVLink_vorcal_profile_point_message.instance_field
@@ -6819,9 +6833,10 @@ class MAVLink_vorcal_profile_point_message(MAVLink_message):
         self.sigma_deg = sigma_deg
         self.bin_index = bin_index
         self.count = count
+        self.validity = validity
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.bearing_deg, self.error_deg, self.sigma_deg, self.bin_index, self.count, self.filter_states), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.bearing_deg, self.error_deg, self.sigma_deg, self.bin_index, self.count, self.filter_states, self.validity), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17712,7 +17727,7 @@ class MAVLink(object):
         """
         self.send(self.vorcal_filter_status_encode(time_usec, filter_states, sigma_cal_deg, sigma_north_m, sigma_east_m, nees, gated, updates, flags), force_mavlink1=force_mavlink1)
 
-    def vorcal_profile_point_encode(self, time_usec: int, filter_states: int, bearing_deg: float, error_deg: float, sigma_deg: float, bin_index: int, count: int) -> MAVLink_vorcal_profile_point_message:
+    def vorcal_profile_point_encode(self, time_usec: int, filter_states: int, bearing_deg: float, error_deg: float, sigma_deg: float, bin_index: int, count: int, validity: int = 0) -> MAVLink_vorcal_profile_point_message:
         """
         One bearing bin of the VOR error profile from one filter variant.
 
@@ -17723,11 +17738,12 @@ class MAVLink(object):
         sigma_deg                 : Standard deviation of error_deg. [deg] (type:float)
         bin_index                 : Index of the bearing bin, 0 at north (dimensionless). (type:uint16_t)
         count                     : Number of samples in the bin. (type:uint16_t)
+        validity                  : Validity of this point. (type:uint8_t, values:VORCAL_PROFILE_VALIDITY)
 
         """
-        return MAVLink_vorcal_profile_point_message(time_usec, filter_states, bearing_deg, error_deg, sigma_deg, bin_index, count)
+        return MAVLink_vorcal_profile_point_message(time_usec, filter_states, bearing_deg, error_deg, sigma_deg, bin_index, count, validity)
 
-    def vorcal_profile_point_send(self, time_usec: int, filter_states: int, bearing_deg: float, error_deg: float, sigma_deg: float, bin_index: int, count: int, force_mavlink1: bool = False) -> None:
+    def vorcal_profile_point_send(self, time_usec: int, filter_states: int, bearing_deg: float, error_deg: float, sigma_deg: float, bin_index: int, count: int, validity: int = 0, force_mavlink1: bool = False) -> None:
         """
         One bearing bin of the VOR error profile from one filter variant.
 
@@ -17738,9 +17754,10 @@ class MAVLink(object):
         sigma_deg                 : Standard deviation of error_deg. [deg] (type:float)
         bin_index                 : Index of the bearing bin, 0 at north (dimensionless). (type:uint16_t)
         count                     : Number of samples in the bin. (type:uint16_t)
+        validity                  : Validity of this point. (type:uint8_t, values:VORCAL_PROFILE_VALIDITY)
 
         """
-        self.send(self.vorcal_profile_point_encode(time_usec, filter_states, bearing_deg, error_deg, sigma_deg, bin_index, count), force_mavlink1=force_mavlink1)
+        self.send(self.vorcal_profile_point_encode(time_usec, filter_states, bearing_deg, error_deg, sigma_deg, bin_index, count, validity), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

@@ -74,6 +74,21 @@
         <description>The input data came from a simulator.</description>
       </entry>
     </enum>
+    <enum name="VORCAL_PROFILE_VALIDITY">
+      <description>Whether a profile point may be trusted (the report leaves bins that are not OK out of the harmonic fit and the tolerance verdict).</description>
+      <entry value="0" name="VORCAL_PROFILE_VALIDITY_OK">
+        <description>Confirmed position fix, consistent innovations, laser shots arriving.</description>
+      </entry>
+      <entry value="1" name="VORCAL_PROFILE_VALIDITY_REACQUIRING">
+        <description>No confirmed position fix yet (start, or after a gap or repeated gating); not binned.</description>
+      </entry>
+      <entry value="2" name="VORCAL_PROFILE_VALIDITY_INCONSISTENT">
+        <description>The filter's windowed normalised innovations lie outside their chi-square bounds.</description>
+      </entry>
+      <entry value="3" name="VORCAL_PROFILE_VALIDITY_BRIDGED">
+        <description>No laser shot for longer than an outage: the INS carries the filter across.</description>
+      </entry>
+    </enum>
   </enums>
   <messages>
     <message id="53000" name="VORCAL_LASER_RANGE">
@@ -124,6 +139,8 @@
       <field type="float" name="sigma_deg" units="deg">Standard deviation of error_deg.</field>
       <field type="uint16_t" name="bin_index">Index of the bearing bin, 0 at north (dimensionless).</field>
       <field type="uint16_t" name="count">Number of samples in the bin.</field>
+      <extensions/>
+      <field type="uint8_t" name="validity" enum="VORCAL_PROFILE_VALIDITY">Validity of this point.</field>
     </message>
   </messages>
 </mavlink>
