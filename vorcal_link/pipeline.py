@@ -502,17 +502,18 @@ class Pipeline:
                 break
             if t_gnss == t_next and t_gnss <= until:
                 self._process_gnss(self.gnss_queue.popleft())
-            elif t_vor == t_next and t_vor <= until:
-                horizon = min(t_meas[0] if t_meas else math.inf, t_step, until)
-                batch = []
-                while self.vor_queue and self.vor_queue[0][0] <= horizon:
-                    batch.append(self.vor_queue.popleft())
-                self._process_vor(batch)
-            elif t_meas and t_meas[0] == t_next:
+            elif t_meas and t_meas[0] == t_next:  # a shot first: a VOR sample at its instant sees it
                 del self.pending[t_meas[2]]
                 self._propagate_to(t_next)
                 if self.t_filter <= t_next:  # not inside a gap the filters re-acquired across
                     self._process_measurement(t_meas[0], t_meas[1])
+            elif t_vor == t_next and t_vor <= until:
+                horizon = min(t_step, until)
+                t_shot = t_meas[0] if t_meas else math.inf
+                batch = []
+                while self.vor_queue and self.vor_queue[0][0] <= horizon and self.vor_queue[0][0] < t_shot:
+                    batch.append(self.vor_queue.popleft())
+                self._process_vor(batch)
             else:
                 self._propagate_to(t_step)
         self._check_outage(until)
