@@ -91,13 +91,13 @@ def sortie_streams(s: Scenario, duration: float | None = None, seed: int | None 
     # laser shots and resolver angles at the measurement epochs
     tm = data.t_meas
     keep = tm <= t_end
-    target = np.zeros(len(tm), int)  # every shot on the station (target 0)
+    target = data.target if data.target is not None else np.zeros(len(tm), int)
     streams.append((Emission(t, "LASER", (r, a, e, o, g)) for t, r, a, e, o, g in zip(
         tm[keep], data.range_m[0][keep], data.body_az[0][keep], data.body_el[0][keep], data.outlier[0][keep],
         target[keep], strict=True)))
 
     # the GNSS receiver (gnss.enabled), through the spoofer and jammer of sim.gnss
-    if getattr(data, "gnss_epochs", None) is not None:
+    if data.gnss_epochs is not None:
         tg = data.traj.t[data.gnss_epochs]
         vel = data.gnss_vel[0] if data.gnss_vel is not None else None
         rep = gnss.reported_fixes(s, tg, data.gnss_lat[0], data.gnss_lon[0], data.gnss_alt[0], vel)

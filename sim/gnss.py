@@ -24,13 +24,6 @@ from vorcal_link.config import Scenario
 GPS_FIX_TYPE_NO_FIX, GPS_FIX_TYPE_3D_FIX = 1, 3
 
 
-def grade(s: Scenario):
-    """The scenario's GNSS grade (h_acc, v_acc and vel_acc come from it)."""
-    from vorcal_link.integrity import grade_of
-
-    return grade_of(s)
-
-
 def spoof_offset(s: Scenario, t) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """North and east pull (m) of the spoofer at sortie time ``t``, and its rate (m/s)."""
     f = s.faults
@@ -71,7 +64,7 @@ def gps_raw_int(mav, s: Scenario, time_usec: int, lat: float, lon: float, alt: f
                 v_e: float | None, fix_type: int):
     """One GPS_RAW_INT: MSL and ellipsoid altitude alike (the simulator has no geoid), the
     grade's accuracies; with no fix, position fields zero and accuracies unknown."""
-    g = grade(s)
+    g = s.gnss.grade_values()
     if fix_type < 2:
         return mav.gps_raw_int_encode(time_usec, fix_type, 0, 0, 0, 65535, 65535, 65535, 65535, 0,
                                       alt_ellipsoid=0, h_acc=0, v_acc=0, vel_acc=0, hdg_acc=0, yaw=0)

@@ -151,3 +151,82 @@ def test_jammer_reported_as_gnss_lost(mod):
     assert sum(t.startswith("GNSS lost: no fix for") for t in texts) == 1
     assert sum(t.startswith("GNSS fix back after 4") for t in texts) == 1  # 40 s of jamming
     assert p.integrity.info.state == "ok"  # back after the jammer, nothing excluded
+
+
+SPOOF_SET = {"orbit.circuits": 1.2, "gnss.enabled": True, "faults.gnss_spoof_m": 200.0,
+             "faults.gnss_spoof_start_s": 300.0, "faults.gnss_spoof_ramp_s": 300.0}
+
+
+def _spoof_gateway(url: str, **kw):
+    from sim.station import station_error_deg
+    from vorcal_link import model
+    from vorcal_link.filters import DESIGNS, FilterDesign
+    from vorcal_link.gateway import Gateway
+
+    s = config.load(overrides=SPOOF_SET)
+    aided = FilterDesign("20g", model.STATES, uses=("laser", "gnss"))
+    return Gateway(s, url, designs=[DESIGNS["20"], aided], truth_profile=lambda b: station_error_deg(b, s), **kw)
+
+
+def _within_3_sigma(tr) -> float:
+    import numpy as np
+
+    res = tr.truth_residual.table()
+    ok = res["count"] > 0
+    return float(np.mean(np.abs(res["error_deg"][ok]) <= 3 * res["sigma_deg"][ok]))
+
+
+def test_spoofed_gnss_through_tcp_live_then_tlog_and_mcap(tmp_path):
+    """sim (GNSS on, a 200 m spoof over 5 min) -> TCP -> live gateway with a laser-only and a
+    GNSS-aided filter, recording tlog + MCAP -> both processed: the spoof is found within 3 laser
+    shots of exceeding 3 sigma of the laser-INS solution, the aided filter is reset to the laser,
+    and both profiles end within 3 sigma of the true station error."""
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    from sim import gnss as simgnss
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    events: list[dict] = []
+    gw = _spoof_gateway(f"tcpin:127.0.0.1:{port}", record=tmp_path / "s.mcap", tlog=tmp_path / "s.tlog",
+                        on_event=events.append)
+    gw.start()
+    time.sleep(0.3)
+    sets = [a for k, v in SPOOF_SET.items() for a in ("--set", f"{k}={str(v).lower()}")]
+    sim = subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"tcp:127.0.0.1:{port}",
+                            "--rate", "max", *sets], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        sim.wait(timeout=300)
+        gw.wait_idle(0.3)
+        snap = gw.snapshot()
+    finally:
+        gw.stop()
+    assert sim.returncode == 0, sim.stderr.read().decode()
+    p = gw.pipeline
+    info = p.integrity.info
+    assert snap.gnss["state"] == "excluded" and snap.gnss["used_by"] == ["20g"] and snap.link.rejects == {}
+    t0 = p.t_first
+    status = [(e["t"], e["filter"], e["sigma_east_m"], e["sigma_cal_deg"]) for e in events
+              if e["type"] == "filter_status"]
+    over = [t for t, f, sig, _ in status if f == "20" and simgnss.spoof_offset(p.s, t - t0)[1] > 3 * sig]
+    assert over and info.detected_t - over[0] <= 3 * p.s.sensors.measurement_interval_s
+    # GNSS helped while it was honest: the aided filter's sigma_cal far below the laser-only one
+    before = {f: c for t, f, _, c in status if t < t0 + 300.0}
+    assert before["20g"] < 0.3 * before["20"]
+    for name in ("20", "20g"):
+        assert _within_3_sigma(p.tracks[name]) >= 0.95, name
+    assert any("GNSS-aided filters (20g) reset to the laser-only solution" in n["text"] for n in snap.notices)
+    offline = []
+    for name in ("s.tlog", "s.mcap"):
+        g2 = _spoof_gateway(str(tmp_path / name), keep_history=True)
+        g2.run()
+        q = g2.pipeline
+        assert q.integrity.info.detected_t == info.detected_t  # the same fixes, the same decision
+        assert all(_within_3_sigma(q.tracks[n]) >= 0.95 for n in ("20", "20g"))
+        offline.append(q.smoothed_profiles())
+    assert offline[0]["20g"]["error_deg"].tolist() == offline[0]["20"]["error_deg"].tolist()
+    assert [o["20"]["error_deg"].tolist() for o in offline][0] == offline[1]["20"]["error_deg"].tolist()

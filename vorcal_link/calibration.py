@@ -63,6 +63,17 @@ class Profile:
         np.add.at(self.sum_cal_var, b, c**2)
         return b
 
+    def remove(self, bearing_deg, error_deg, cal_sigma_deg, validity: str = "ok") -> None:
+        """Take out samples added before (the exact inverse of :meth:`add`)."""
+        b = np.atleast_1d(self.bin_of(bearing_deg))
+        e = np.atleast_1d(np.asarray(error_deg, float))
+        c = np.atleast_1d(np.asarray(cal_sigma_deg, float))
+        np.subtract.at(self.by_validity[:, VALIDITY.index(validity)], b, 1)
+        np.subtract.at(self.count, b, 1)
+        np.subtract.at(self.sum, b, e)
+        np.subtract.at(self.sum_sq, b, e**2)
+        np.subtract.at(self.sum_cal_var, b, c**2)
+
     @property
     def centres_deg(self) -> np.ndarray:
         return (np.arange(self.n_bins) + 0.5) * self.bin_deg

@@ -33,24 +33,6 @@ PERSIST = 3
 LOST_AFTER_S = 5.0
 
 
-@dataclass(frozen=True)
-class _Standalone:
-    """The issue's standalone grade, for a scenario without a GNSS section."""
-
-    white_horizontal_m: float = 2.5
-    white_vertical_m: float = 4.0
-    bias_horizontal_m: float = 1.5
-    bias_vertical_m: float = 3.0
-    bias_tau_s: float = 300.0
-    velocity_mps: float = 0.10
-
-
-def grade_of(s: Scenario):
-    """The scenario's GNSS grade values (white and bias sigmas)."""
-    g = getattr(s, "gnss", None)
-    return g.grade_values() if g is not None else _Standalone()
-
-
 @dataclass
 class GnssState:
     """What the dashboard, the status line and the report say about GNSS."""
@@ -91,8 +73,8 @@ class GnssIntegrity:
 
     def __init__(self, s: Scenario):
         self.s = s
-        self.info = GnssState(grade=getattr(getattr(s, "gnss", None), "grade", "standalone"))
-        v = grade_of(s)
+        self.info = GnssState(grade=s.gnss.grade)
+        v = s.gnss.grade_values()
         self.sigma2 = v.white_horizontal_m**2 + v.bias_horizontal_m**2
         self.streak = 0
         self.last_fix_t: float | None = None

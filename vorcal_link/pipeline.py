@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from . import asv_sdr, attitude, calibration, geometry, gnss, kalman, model
+from . import asv_sdr, attitude, calibration, geometry, gnss, kalman, measurements, model
 from .analysis import cal_sigma_deg
 from .config import Scenario
 from .estimator import REACQUIRE_AFTER, ErrorStateFilter, system_matrix_for
@@ -71,6 +71,10 @@ MAX_PENDING = 256
 UNPLACED_MAX = 200  # UNIX-stamped records kept while no SYSTEM_TIME has mapped the clock yet
 CLOCK_STEP_S = 1.0  # a SYSTEM_TIME mapping that moves more than this is reported
 MAX_GNSS_QUEUE = 600  # GNSS fixes waiting for INS coverage (10 minutes at 1 Hz)
+ROLLBACK_S = 600.0
+"""When GNSS is found spoofed, the GNSS-aided filters' profile samples of this long before the
+detection are replaced by the laser-only reference's: a slow pull stays inside the check's
+bounds for minutes before it is caught, and the aided filters follow it all that time."""
 
 
 def _interp(ts: deque, vs: deque, t: float) -> Any:
@@ -257,6 +261,9 @@ class Track:
     inconsistent: bool = False  # windowed NIS outside its bounds at the last shot
     reacquiring_spans: list = field(default_factory=list)  # [t0, t1] of VOR samples without a confirmed fix
     reacquiring_open: bool = False
+    # the last ROLLBACK_S of profile samples (t, bearing, error, sigma, error - truth), kept
+    # while GNSS may be in use: what a detected spoof takes back (Pipeline._exclude_gnss)
+    recent: deque = field(default_factory=deque)
 
 
 class Pipeline:
@@ -304,6 +311,7 @@ class Pipeline:
         self.gnss_queue: deque[gnss.GnssFix] = deque()
         self.gnss_source: tuple | None = None
         self.integrity = GnssIntegrity(s)
+        self.gnss_replaced: set[str] = set()  # GNSS-aided filters reset after a detected spoof
         self.current_target: int | None = None  # target of the last laser shot used
 
     # ------------------------------------------------------------------ input
@@ -675,8 +683,19 @@ class Pipeline:
 
     def _process_gnss(self, fix: gnss.GnssFix) -> None:
         """Check a fix against the laser-only reference filter (:mod:`vorcal_link.integrity`),
-        its estimate at the last filter instant carried to the fix by the velocity error."""
-        ref = self.reference.filt
+        its estimate at the last filter instant carried to the fix by the velocity error; a fix
+        that passes updates the filters that use GNSS, propagated to its instant first."""
+        users = [tr for tr in self.tracks.values() if self._uses_gnss(tr)]
+        if users and fix.t > self.t_filter:
+            self._propagate_to(fix.t)
+        reference = self.reference
+        if reference is None:
+            if not self.integrity.excluded:  # nothing to check against: GNSS is not trusted blindly
+                self.integrity.info.state = "excluded"
+                self._notice(fix.t, "error", "GNSS not used: every filter fuses it, so none can check it; "
+                                             "run a laser-only filter beside (e.g. --filters 20,...)")
+            return
+        ref = reference.filt
         dt = max(fix.t - self.t_filter, 0.0)
         x = np.array(ref.full_state()[0], float)
         x[0:2] += x[2:4] * dt
@@ -685,17 +704,83 @@ class Pipeline:
         use, notice = self.integrity.check(fix, x, P, bool(ref.confirmed[0]), lat, lon, alt)
         if notice:
             self._notice(fix.t, *notice)
+        if self.integrity.excluded and users and notice and notice[0] == "error":
+            self._exclude_gnss(users, reference, fix.t)
         if use:
-            self._gnss_update(fix, lat, lon, alt)
+            self._gnss_update(users, fix, lat, lon, alt)
 
     @property
-    def reference(self) -> Track:
+    def reference(self) -> Track | None:
         """The filter GNSS is checked against: the first one that does not use GNSS."""
-        return next(iter(self.tracks.values()))
+        return next((tr for tr in self.tracks.values() if not self._uses_gnss(tr)), None)
 
-    def _gnss_update(self, fix: gnss.GnssFix, lat: float, lon: float, alt: float) -> None:
-        """A fix that passed the integrity check, for the filters that use GNSS (none of the
-        laser designs does)."""
+    @staticmethod
+    def _keep_recent(tr: Track, t, b, e, sg, truth, validity: str) -> None:
+        if not len(t):
+            return
+        tr.recent.append((t, b, e, sg, np.full(len(t), np.nan) if truth is None else truth, validity))
+        while tr.recent[0][0][-1] < t[-1] - ROLLBACK_S:
+            tr.recent.popleft()
+
+    def _exclude_gnss(self, users: list[Track], reference: Track, t: float) -> None:
+        """GNSS was spoofed: each GNSS-aided filter takes the laser-only reference's estimate
+        (its GNSS bias states back to their prior), and its last ROLLBACK_S of profile samples
+        are replaced by the reference's, so the profile keeps only what the laser supports."""
+        ref = reference.filt
+        ref.flush()
+        x_ref = ref.full_state()[0]
+        names_ref = [ref.space.names[i] for i in ref.index]
+        since = t - ROLLBACK_S
+        ref_recent = list(reference.recent)
+        for tr in users:
+            f = tr.filt
+            f.flush()
+            names = [f.space.names[i] for i in f.index]
+            common = [(i, names_ref.index(nm)) for i, nm in enumerate(names) if nm in names_ref]
+            x = np.zeros(len(names))
+            P = model.initial_covariance(self.s)[np.ix_(f.index, f.index)].copy()  # the bias states' prior
+            P[:len(names), :len(names)] = np.diag(np.diagonal(P))
+            ia, ib = np.array([a for a, _ in common]), np.array([b for _, b in common])
+            x[ia] = x_ref[ref.index][ib]
+            P[np.ix_(ia, ia)] = ref.P[0][np.ix_(ib, ib)]
+            f.x[0], f.P[0] = x, P
+            for rt, rb, re, rs, rtruth, rv in list(tr.recent):
+                keep = rt >= since
+                tr.profile.remove(rb[keep], re[keep], rs[keep], rv)
+                if tr.truth_residual is not None and np.isfinite(rtruth).all():
+                    tr.truth_residual.remove(rb[keep], rtruth[keep], rs[keep])
+            for rt, rb, re, rs, rtruth, rv in ref_recent:
+                keep = rt >= since
+                tr.profile.add(rb[keep], re[keep], rs[keep], rv)
+                if tr.truth_residual is not None and np.isfinite(rtruth).all():
+                    tr.truth_residual.add(rb[keep], rtruth[keep], rs[keep])
+            tr.recent.clear()
+            self.gnss_replaced.add(tr.filt.name)
+        self._notice(t, "warning", f"GNSS-aided filters ({', '.join(f.filt.name for f in users)}) reset to the "
+                                   f"laser-only solution; their last {ROLLBACK_S:.0f} s of profile samples replaced "
+                                   "by the laser-only filter's (and their smoothed profile is the laser-only one)")
+
+    def _gnss_update(self, users: list[Track], fix: gnss.GnssFix, lat: float, lon: float, alt: float) -> None:
+        """A fix that passed the integrity check through the GNSS measurement models: position
+        as its N, E, D offset from the INS position (D only where the fix has a height), and
+        velocity less the INS velocity where the scenario fuses it and the fix carries it."""
+        if not users:
+            return
+        nav = measurements.Nav(np.array([lat]), np.array([lon]), np.array([alt]))
+        z = measurements.fix_offset(fix.lat, fix.lon, alt if fix.alt is None else fix.alt, nav)
+        avail = np.array([[True, True, fix.alt is not None]])
+        pos_model = measurements.GnssPosition.from_scenario(self.s)
+        vel = None
+        if self.s.gnss.velocity and fix.v_n is not None:
+            _, _, _, v_n, v_e = self.ins.position_at(fix.t)
+            vel = np.array([[fix.v_n - v_n, fix.v_e - v_e]])
+        for tr in users:
+            tr.filt.flush()
+            tr.filt.update_with(pos_model, z, nav, available=avail)
+            if vel is not None:
+                tr.filt.update_with(measurements.GnssVelocity.from_scenario(self.s), vel, nav)
+            if self.keep_history:
+                self._record_one(tr, fix.t)
 
     def gnss_summary(self) -> dict | None:
         """GNSS state for displays and reports; None when no GNSS message has been seen."""
@@ -708,12 +793,15 @@ class Pipeline:
 
     @staticmethod
     def _uses_gnss(tr: Track) -> bool:
-        return False  # none of the laser designs fuses GNSS
+        return tr.filt.design.uses_kind("gnss")
 
     def target_name(self, target: int | None) -> str | None:
         if target is None:
             return None
-        return "VOR station" if target == 0 else f"target {target}"
+        if target == 0:
+            return "VOR station"
+        name = self.s.targets[target - 1].name if 0 < target <= len(self.s.targets) else ""
+        return name or f"target {target}"
 
     def _has_target(self, target: int) -> bool:
         return 0 <= target <= len(self.s.targets)
@@ -790,6 +878,9 @@ class Pipeline:
                 truth = e - self.truth_profile(b)
                 tr.true_profile_errors.extend(truth[use].tolist())
                 tr.truth_residual.add(b_deg[use], truth[use], sg[use])
+            if self.gnss_source is not None and not self.integrity.excluded:
+                self._keep_recent(tr, t[use], b_deg[use], e[use], sg[use], None if truth is None else truth[use],
+                                  validity)
             for i in range(n):
                 self.events.append(ProfilePoint(
                     float(t[i]), tr.filt.name, float(b_deg[i]), float(e[i]), float(sg[i]), int(idx[i]),
@@ -865,6 +956,8 @@ class Pipeline:
         out = {}
         v = self.vor_samples.all()
         for name, tr in self.tracks.items():
+            if name in self.gnss_replaced:
+                continue  # below: the reference's (the spoofed stretch has no trustworthy history)
             if tr.history is None or len(tr.history) < 2:
                 out[name] = tr.profile.table()
                 continue
@@ -883,7 +976,9 @@ class Pipeline:
                 prof.add(np.degrees(bearing[use]), err[use], sigma[use])
             out[name] = prof.table()
             out[name]["validity"] = np.where(prof.count > 0, tr.profile.validity(), "ok").astype(object)
-        return out
+        for name in self.gnss_replaced:
+            out[name] = out[self.reference.filt.name]
+        return {name: out[name] for name in self.tracks}
 
 
 PIPELINE_HANDLERS = {
