@@ -137,3 +137,37 @@ def test_commands_take_user_filters(tmp_path, capsys):
         argv += ["x.tlog"] if command == "process" else []
         assert parser.parse_args(argv + ["--filters", "20,mine"]).filters == "20,mine"
         assert parser.parse_args(argv + ["--filter", "10"]).filters == "10"  # the old spelling
+
+
+def test_forwarded_outputs_name_a_users_filter_by_its_state_count(tmp_path):
+    """--forward: the dialect's filter_states of a user's 8-state filter is 8, beside the 20."""
+    import socket
+    import time
+
+    from pymavlink import mavutil
+
+    from vorcal_link import dialect
+    from vorcal_link.gateway import Gateway
+
+    tlog = tmp_path / "s.tlog"
+    assert cli.main(["sim", "--out", str(tlog), "--rate", "max", "--duration", "120"]) == 0
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    dialect.load()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="vorcal")
+    s = Scenario().replace(**{"filters.mine.keep": ["na_N"]})
+    gw = Gateway(s, str(tlog), designs=parse_filters("20,mine", s), forward=f"udpout:127.0.0.1:{port}",
+                 replay_rate=20.0)
+    seen: dict[int, int] = {}
+    gw.start()
+    try:
+        t_end = time.monotonic() + 120  # bounds a failure only
+        while time.monotonic() < t_end and not (gw.snapshot().done and len(seen) == 2 and min(seen.values()) >= 3):
+            m = gcs.recv_match(type="VORCAL_FILTER_STATUS", blocking=True, timeout=0.2)
+            if m is not None:
+                seen[m.filter_states] = seen.get(m.filter_states, 0) + 1
+    finally:
+        gw.stop()
+        gcs.close()
+    assert set(seen) == {20, 8} and min(seen.values()) >= 3

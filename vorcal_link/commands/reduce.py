@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         for i, n in enumerate(sizes):
             t0 = time.perf_counter()
             results[n] = _search_size(iv, n, treatments, args, lambda f, w, i=i: bar(
-                (i * len(treatments) + f) / steps, w), steps)
+                (i * len(treatments) + f) / steps, w))
             timings[f"search_{n}_s"] = time.perf_counter() - t0
     finally:
         bar.close()
@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
         common.status(f"reduce: {n} states: {'; '.join(f'{t} {h}' for t, h in r['how'].items())}")
     common.status(f"reduce: model {timings['model_s']:.1f} s, "
                   + ", ".join(f"{n}-state search {timings[f'search_{n}_s']:.1f} s" for n in sizes)
-                  + f"; wrote {out}/reduce.json and reduce_N.png")
+                  + f"; wrote {out}/reduce.json" + (" and reduce_N.png" if args.plot else ""))
     if target_file is not None:
         pick = _save_pick(results[sizes[0]], args.tune, reduction.RANKINGS[args.rank_by])
         note = (f"vorcal reduce: {pick.n} states, true sigma_cal {pick.true_max:.3f} deg max over {window} "
@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _search_size(iv, n: int, treatments: list[str], args, tick, steps: int) -> dict[str, Any]:
+def _search_size(iv, n: int, treatments: list[str], args, tick) -> dict[str, Any]:
     key = reduction.RANKINGS[args.rank_by]
     ranked, how = [], {}
     for j, t in enumerate(treatments):
