@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from sim.trajectory import generate
-from vorcal_link import analysis, cli, config, reduction
+from vorcal_link import analysis, cli, config, model, reduction
 from vorcal_link.config import Scenario
 from vorcal_link.filters import INS, available
 
@@ -18,7 +18,7 @@ SHORT = {"orbit.circuits": 0.4}
 # irregular updates: a straight leg before the turn, a blank arc, one transition matrix
 AWKWARD = {"orbit.circuits": 0.5, "orbit.transit_s": 40.0, "faults.outage_from_deg": 20.0,
            "faults.outage_to_deg": 60.0, "faults.outage_circuit": 0, "filter.constant_transition": True}
-NAMES = reduction.markov_states()
+NAMES = reduction.markov_states(Scenario())
 
 
 def _setup(over):
@@ -31,15 +31,24 @@ def _mask(keep):
     return np.array([[k in keep for k in NAMES]])
 
 
-@pytest.mark.parametrize("over", [SHORT, AWKWARD], ids=["short", "awkward"])
+# optional states (resolver azimuth bias, GNSS bias) and GNSS fixes between the laser shots
+OPTIONAL = {"orbit.circuits": 0.25, "sensors.azimuth_bias_state": "markov", "gnss.enabled": True,
+            "gnss.rate_hz": 0.2, "gnss.velocity": True}
+
+
+@pytest.mark.parametrize("over", [SHORT, AWKWARD, OPTIONAL], ids=["short", "awkward", "optional"])
 def test_batched_numbers_are_the_step_by_step_analysis(over):
     """Claimed and true sigma_cal, before and after every update, for subsets of several sizes,
     all three treatments and a noise scale: the same as analysis.analyse on each design."""
     s, traj, iv = _setup(over)
+    names = reduction.markov_states(s)
     rng = np.random.default_rng(3)
-    keeps = [(), tuple(NAMES)] + [tuple(sorted(rng.choice(NAMES, k, replace=False))) for k in (1, 3, 5, 9)]
-    masks = np.concatenate([_mask(k) for k in keeps])
+    keeps = [(), tuple(names)] + [tuple(sorted(rng.choice(names, k, replace=False))) for k in (1, 3, 5, 9)]
+    masks = np.array([[k in keep for k in names] for keep in keeps])
     assert iv.epochs[0] > 0 if over is AWKWARD else iv.epochs[0] == 0
+    if over is OPTIONAL:
+        assert len(names) == 17 and iv.uses == ("laser", "gnss", "gnss_velocity")
+        assert not iv.available.all() and iv.available[:, 3:].all()  # GNSS at updates without a shot
     for treatment, scale in (("noise", 1.0), ("noise", 3.0), ("consider", 1.0), ("drop", 1.0)):
         got = reduction.evaluate(iv, masks, treatment, scale)
         cands = reduction.candidates(iv, masks, treatment, got, scale)
@@ -165,6 +174,22 @@ def test_save_to_a_new_file_carries_the_overrides(tmp_path, capsys):
     assert "rank" in capsys.readouterr().out
     s = config.load(target)
     assert s.orbit.circuits == 0.4 and s.sensors.range_sigma_m == 8.0 and "n8" in available(s)
+
+
+def test_a_saved_pick_with_optional_states_is_the_filter_that_was_searched(tmp_path, capsys):
+    target = tmp_path / "az.toml"
+    over = ["--set", "orbit.circuits=0.4", "--set", "sensors.azimuth_bias_state=markov", "--set",
+            "gnss.enabled=true", "--set", "gnss.rate_hz=0.1"]
+    assert cli.main(["reduce", *over, "--states", "18", "--treatments", "drop", "--plot", "1", "--json",
+                     "--out", str(tmp_path / "o"), "--save", "az", "--save-to", str(target)]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    size = doc["sizes"]["18"]
+    assert size["how"]["drop"].startswith("greedy") and size["check_max_rel_diff"] < 1e-9
+    best = size["best"]
+    s = config.load(target)
+    d = available(s)["az"]
+    assert set(d.states(model.state_space(s))) == set(INS) | set(best["keep"])
+    assert d.uses == ("laser", "gnss") and d.treatment == "drop"
 
 
 @pytest.mark.parametrize("argv, words", [

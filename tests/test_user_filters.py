@@ -50,7 +50,7 @@ def test_a_scenario_defines_filters_by_name(tmp_path):
     # --set reaches them as filters.NAME.key, and can create one
     s2 = config.load(p, config.parse_set_options(['filters.wide.treatment="drop"', 'filters.new.keep=["dR"]']))
     assert treatment(s2, available(s2)["wide"]) == "drop" and available(s2)["new"].n == 8
-    assert s2.to_dict()["filters"]["new"] == {"keep": ["dR"], "treatment": "", "noise_scale": 1.0}
+    assert s2.to_dict()["filters"]["new"] == {"keep": ["dR"], "treatment": "", "noise_scale": 1.0, "uses": ["laser"]}
 
 
 @pytest.mark.parametrize("text, words", [
@@ -171,3 +171,19 @@ def test_forwarded_outputs_name_a_users_filter_by_its_state_count(tmp_path):
         gw.stop()
         gcs.close()
     assert set(seen) == {20, 8} and min(seen.values()) >= 3
+
+
+def test_a_users_filter_names_its_measurements_and_optional_states():
+    from vorcal_link import measurements
+
+    assert config.FILTER_USES == measurements.KINDS
+    over = {"gnss.enabled": True, "sensors.azimuth_bias_state": "markov", "filters.g.keep": ["na_N", "gb_N", "gb_E"],
+            "filters.g.uses": ["laser", "gnss"], "filters.plain.keep": ["na_N"]}
+    s = Scenario().replace(**over)
+    got = available(s)
+    space = model.state_space(s)
+    assert got["g"].uses == ("laser", "gnss") and got["g"].optional == ("gb_N", "gb_E")
+    assert got["g"].states(space) == model.STATES[:7] + ("na_N", "gb_N", "gb_E")
+    assert got["plain"].states(space) == model.STATES[:7] + ("na_N",)  # b_az only if listed
+    with pytest.raises(ConfigError, match=r"filters\.g\.uses"):
+        Scenario().replace(**{"filters.g.uses": ["radar"]})

@@ -272,8 +272,12 @@ class FilterSpec:
     """noise, consider or drop for the states it leaves out; empty: filter.reduced_treatment."""
     noise_scale: float = 1.0
     """Multiplier on the noise the dropped states add (noise treatment): above 1 is cautious."""
+    uses: list[str] = field(default_factory=lambda: ["laser"])
+    """Measurements it fuses: laser (with the resolvers), gnss, gnss_velocity. Of the optional
+    states (b_az, gb_N, gb_E, gb_D) it estimates exactly those ``keep`` lists."""
 
 
+FILTER_USES = ("laser", "gnss", "gnss_velocity")
 FILTER_NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
 
 
@@ -452,6 +456,9 @@ def validate(s: Scenario) -> None:
                               f"{', '.join(CHOICES['filter.reduced_treatment'])}, got {spec.treatment!r}")
         if not spec.noise_scale > 0:
             raise ConfigError(f"filters.{name}.noise_scale: must be positive, got {spec.noise_scale}")
+        bad = [u for u in spec.uses if u not in FILTER_USES]
+        if bad or not spec.uses:
+            raise ConfigError(f"filters.{name}.uses: choose from {', '.join(FILTER_USES)}, got {spec.uses!r}")
     if not s.sensors.target_cycle:
         raise ConfigError("sensors.target_cycle: needs at least one target")
     for i in s.sensors.target_cycle:

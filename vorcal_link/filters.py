@@ -103,14 +103,20 @@ def treatment(s: Scenario, design: FilterDesign) -> str:
     return design.treatment or s.filter.reduced_treatment
 
 
+OPTIONAL_STATES = model.AZIMUTH_BIAS + model.GNSS_BIAS
+
+
 def design_from_spec(name: str, spec) -> FilterDesign:
-    """A :class:`FilterDesign` from a scenario's ``[filters.NAME]`` (a config.FilterSpec)."""
-    unknown = [k for k in spec.keep if k not in model.IDX]
+    """A :class:`FilterDesign` from a scenario's ``[filters.NAME]`` (a config.FilterSpec): the
+    INS errors and the states ``keep`` lists, optional ones included only if listed."""
+    unknown = [k for k in spec.keep if k not in model.IDX and k not in OPTIONAL_STATES]
     if unknown:
-        markov = ", ".join(k for k in model.STATES if k not in INS)
+        markov = ", ".join(k for k in model.STATES + OPTIONAL_STATES if k not in INS)
         raise ConfigError(f"filters.{name}.keep: unknown state '{unknown[0]}' (choose from {markov})")
     keep = tuple(k for k in model.STATES if k in INS or k in spec.keep)  # the model's order
-    return FilterDesign(name, keep, spec.treatment or None, float(spec.noise_scale))
+    optional = tuple(k for k in OPTIONAL_STATES if k in spec.keep)
+    return FilterDesign(name, keep, spec.treatment or None, float(spec.noise_scale), uses=tuple(spec.uses),
+                        optional=optional)
 
 
 def available(s: Scenario | None = None) -> dict[str, FilterDesign]:

@@ -32,7 +32,7 @@ import numpy as np
 
 from . import analysis, kalman, model
 from .config import Scenario
-from .filters import DESIGNS, INS, FilterDesign, filter_series, full_series, system_matrices
+from .filters import INS, FilterDesign, filter_series, full_series, measurement_blocks, system_matrices
 from .trajectory import Trajectory
 
 EXHAUSTIVE_LIMIT = math.comb(13, 6)
@@ -41,16 +41,31 @@ CHUNK = 256  # candidates per batch: bounds memory (256 x 40 x 40 x 8 bytes per 
 Progress = Callable[[float, str], None]
 
 
-def markov_states() -> tuple[str, ...]:
-    """The states a reduced filter may leave out: everything but the 7 INS errors."""
-    return tuple(k for k in model.STATES if k not in INS)
+def markov_states(s: Scenario) -> tuple[str, ...]:
+    """The states a reduced filter may leave out: everything in the scenario's state space but
+    the 7 INS errors (the paper's 13, then any optional ones)."""
+    return tuple(k for k in model.state_space(s).names if k not in INS)
+
+
+def measurement_kinds(s: Scenario) -> tuple[str, ...]:
+    """What every candidate fuses: all the scenario measures (the laser, GNSS when enabled)."""
+    return tuple(kind for kind, _ in measurement_blocks(s))
+
+
+def full_design(s: Scenario) -> FilterDesign:
+    """The reference: every state of the scenario, every measurement kind."""
+    space = model.state_space(s)
+    return FilterDesign("all", space.names[:model.N], uses=measurement_kinds(s), optional=space.optional)
 
 
 @dataclass
 class Intervals:
     """What every candidate shares, per update m (epochs[m] is its step)."""
 
-    epochs: np.ndarray  # (M,)
+    names: tuple[str, ...]  # the Markov states, in the order of a candidate's mask
+    uses: tuple[str, ...]  # measurement kinds every candidate fuses
+    epochs: np.ndarray  # (M,) steps with at least one row measured
+    available: np.ndarray  # (M, m) the rows measured there
     circuits: np.ndarray  # (M,) bearing swept / 360 at each update
     circuits_flown: float  # orbit.circuits
     bearing: np.ndarray  # (M,) rad
@@ -61,27 +76,30 @@ class Intervals:
     Q_f: np.ndarray  # (M, 20, 20) its process noise (all states kept)
     Q_kept: np.ndarray  # (M, J, 20, 20) noise of Markov source j when j is kept
     Q_white: np.ndarray  # (M, J, 20, 20) noise of source j dropped as white noise (unit scale)
-    D: np.ndarray  # (M, 3, 20)
-    R: np.ndarray  # (3, 3) measurement noise (filter and truth)
-    R_white: np.ndarray  # (M, J, 3, 3) what dropped source j adds to R (unit scale)
+    D: np.ndarray  # (M, m, n)
+    R: np.ndarray  # (M, m, m) measurement noise (filter and truth)
+    R_white: np.ndarray  # (M, J, m, m) what dropped source j adds to R (unit scale)
     P0_t: np.ndarray  # (20, 20)
     P0_f: np.ndarray  # (20, 20)
 
 
 def intervals(s: Scenario, traj: Trajectory, truth=None) -> Intervals:
     """Compose the truth and the filter model from one update to the next (loop over time once)."""
-    markov = [model.IDX[k] for k in markov_states()]
-    J, n_ins = len(markov), len(INS)
+    space = model.state_space(s)
+    names = markov_states(s)
+    markov = [space.idx[k] for k in names]
+    J, n_ins, N = len(markov), len(INS), space.n
     truth = full_series(s, traj, s.truth.model) if truth is None else truth
-    full = filter_series(s, traj, DESIGNS["20"])
-    measured = analysis.measurement_schedule(s, traj)
-    epochs = np.flatnonzero(measured)
+    reference = full_design(s)
+    full = filter_series(s, traj, reference)
+    rows = analysis.design_availability(s, traj, reference)
+    epochs = np.flatnonzero(rows.any(axis=1))
     dt = float(traj.t[1] - traj.t[0])
     A = system_matrices(s, traj, s.filter.model, s.filter.constant_transition)
     if s.filter.constant_transition:
         A = np.broadcast_to(A[:1], A.shape)
     q = np.diag(model.process_noise_intensity(s))
-    tau, sig = model.markov_parameters(s)
+    tau, sig = space.tau, space.sigma
     q_eq = 2 * sig**2 * np.minimum(tau, s.filter.added_noise_horizon_s)  # as filters.added_noise
     K = len(traj) - 1
     # kept source j: the 8-state subsystem (INS, j), noise q_j on j
@@ -98,10 +116,10 @@ def intervals(s: Scenario, traj: Trajectory, truth=None) -> Intervals:
     Phi_ins = full.Phi[:, :n_ins, :n_ins]
 
     M = len(epochs)
-    out = {name: np.zeros((M, model.N, model.N)) for name in ("Phi_t", "Q_t", "Phi_f", "Q_f")}
-    Q_kept = np.zeros((M, J, model.N, model.N))
-    Q_white = np.zeros((M, J, model.N, model.N))
-    eye = np.eye(model.N)
+    out = {name: np.zeros((M, N, N)) for name in ("Phi_t", "Q_t", "Phi_f", "Q_f")}
+    Q_kept = np.zeros((M, J, N, N))
+    Q_white = np.zeros((M, J, N, N))
+    eye = np.eye(N)
     Ft, Qt, Ff, Qf = eye.copy(), np.zeros_like(eye), eye.copy(), np.zeros_like(eye)
     Qs = np.zeros((J, n_ins + 1, n_ins + 1))
     Qw = np.zeros((J, n_ins, n_ins))
@@ -121,13 +139,15 @@ def intervals(s: Scenario, traj: Trajectory, truth=None) -> Intervals:
         Ft, Qt, Ff, Qf = eye.copy(), np.zeros_like(eye), eye.copy(), np.zeros_like(eye)
         Qs, Qw = np.zeros_like(Qs), np.zeros_like(Qw)
     D = full.D[epochs]
-    Dm = D[:, :, markov]  # (M, 3, J)
-    R_white = (sig**2)[None, :, None, None] * Dm.transpose(0, 2, 1)[..., :, None] * Dm.transpose(0, 2, 1)[..., None, :]
+    Dm = np.swapaxes(D[:, :, markov], 1, 2)  # (M, J, m)
+    R_white = (sig**2)[None, :, None, None] * Dm[..., :, None] * Dm[..., None, :]
     bearing, rng = traj.bearing_from(model.Station.from_scenario(s))
     return Intervals(
-        epochs=epochs, circuits=analysis.bearing_progress(s, traj)[epochs] / 360.0, circuits_flown=s.orbit.circuits,
+        names=names, uses=reference.uses, epochs=epochs, available=rows[epochs],
+        circuits=analysis.bearing_progress(s, traj)[epochs] / 360.0, circuits_flown=s.orbit.circuits,
         bearing=bearing[epochs], ground_range=rng[epochs], Q_kept=Q_kept, Q_white=Q_white, D=D,
-        R=np.asarray(full.R[0]), R_white=R_white, P0_t=truth.P0, P0_f=model.initial_covariance(s), **out)
+        R=np.asarray(np.broadcast_to(full.R, (len(traj),) + full.R.shape[-2:])[epochs]), R_white=R_white,
+        P0_t=truth.P0, P0_f=model.initial_covariance(s), **out)
 
 
 @dataclass
@@ -168,7 +188,7 @@ def _evaluate(iv: Intervals, masks: np.ndarray, treatment: str, scale: np.ndarra
 
 def _evaluate_same_size(iv: Intervals, masks: np.ndarray, treatment: str, scale: np.ndarray) -> dict:
     B, J = masks.shape
-    N, n_ins = model.N, len(INS)
+    N, n_ins = iv.P0_t.shape[-1], len(INS)
     keep20 = np.concatenate([np.ones((B, n_ins), bool), masks], axis=1)  # (B, 20), model order
     consider = treatment == "consider" or masks.all()
     if consider:  # the full model; dropped states only lose their gain (all kept: no loss at all)
@@ -215,10 +235,12 @@ def _evaluate_same_size(iv: Intervals, masks: np.ndarray, treatment: str, scale:
         F[:, N:, N:] = Phi
         Z = F @ Z @ np.swapaxes(F, -1, -2) + G @ iv.Q_t[m] @ np.swapaxes(G, -1, -2)
         cp[:, m], tp[:, m] = P[:, :2, :2], Z[:, N:N + 2, N:N + 2]
-        # --- update with the gain the filter computes from its own covariance
-        Dt = iv.D[m]
-        Df = np.swapaxes(Dt[:, idx], 0, 1)  # (B, 3, n): the columns of the kept states
-        R = iv.R + np.einsum("bj,jxy->bxy", drop, iv.R_white[m])
+        # --- update with the gain the filter computes from its own covariance, on the rows measured
+        avail = iv.available[m]
+        Dt = iv.D[m] * avail[:, None]
+        Df = np.swapaxes(Dt[:, idx], 0, 1)  # (B, m, n): the columns of the kept states
+        R = iv.R[m] + np.einsum("bj,jxy->bxy", drop, iv.R_white[m])
+        Df, R = kalman.select_rows(Df, R, np.broadcast_to(avail, (B, len(avail))))
         Kg, _ = kalman.gain(P, Df, R)
         if gmask is not None:
             Kg = Kg * gmask[:, :, None]
@@ -226,7 +248,7 @@ def _evaluate_same_size(iv: Intervals, masks: np.ndarray, treatment: str, scale:
         U[:, N:, :N] = -Kg @ (Dt * unkept[:, None, :])
         U[:, N:, N:] = np.eye(n) - Kg @ Df
         Z = U @ Z @ np.swapaxes(U, -1, -2)
-        Z[:, N:, N:] += Kg @ iv.R @ np.swapaxes(Kg, -1, -2)
+        Z[:, N:, N:] += Kg @ iv.R[m] @ np.swapaxes(Kg, -1, -2)
         cq[:, m], tq[:, m] = P[:, :2, :2], Z[:, N:N + 2, N:N + 2]
     sig = lambda Pp: analysis.cal_sigma_deg(Pp, iv.bearing, iv.ground_range)  # noqa: E731
     return {"claimed_prior": sig(cp), "claimed_post": sig(cq), "true_prior": sig(tp), "true_post": sig(tq)}
@@ -240,6 +262,7 @@ class Candidate:
     """One reduced filter and how it does: sigma_cal (deg) at the updates."""
 
     keep: tuple[str, ...]  # Markov states kept (the INS errors always are)
+    uses: tuple[str, ...]  # measurement kinds it fuses
     treatment: str
     noise_scale: float
     true_max: float  # max of the true sigma over the ranking window (circuit 2)
@@ -261,7 +284,8 @@ class Candidate:
 
     def design(self, name: str) -> FilterDesign:
         keep = tuple(k for k in model.STATES if k in INS or k in self.keep)
-        return FilterDesign(name, keep, self.treatment, self.noise_scale)
+        optional = tuple(k for k in self.keep if k not in model.IDX)
+        return FilterDesign(name, keep, self.treatment, self.noise_scale, uses=self.uses, optional=optional)
 
 
 def ranking_window(iv: Intervals) -> tuple[np.ndarray, str]:
@@ -278,7 +302,7 @@ def ranking_window(iv: Intervals) -> tuple[np.ndarray, str]:
 
 def candidates(iv: Intervals, masks: np.ndarray, treatment: str, sc: Scores,
                noise_scale: np.ndarray | float = 1.0) -> list[Candidate]:
-    names = markov_states()
+    names = iv.names
     w, _ = ranking_window(iv)
     scale = np.broadcast_to(np.asarray(noise_scale, float), masks.shape[:1])
     ratios = np.minimum(sc.claimed_post / sc.true_post, sc.claimed_prior / sc.true_prior)
@@ -286,7 +310,7 @@ def candidates(iv: Intervals, masks: np.ndarray, treatment: str, sc: Scores,
     out = []
     for b, mrow in enumerate(masks):
         out.append(Candidate(
-            keep=tuple(nm for nm, on in zip(names, mrow, strict=True) if on), treatment=treatment,
+            keep=tuple(nm for nm, on in zip(names, mrow, strict=True) if on), uses=iv.uses, treatment=treatment,
             noise_scale=float(scale[b]), true_max=float(sc.true_post[b, w].max()),
             true_rms=float(np.sqrt(np.mean(sc.true_post[b] ** 2))),
             claimed_max=float(sc.claimed_post[b, w].max()),
@@ -327,7 +351,7 @@ def search(iv: Intervals, n_states: int, treatment: str, exhaustive_limit: int =
     all subsets if there are at most ``exhaustive_limit``, else greedy elimination from the full
     set (drop the state that costs least, one at a time) followed by single swaps of a kept and a
     dropped state while one improves. ``key`` orders them (one of :data:`RANKINGS`)."""
-    J = len(markov_states())
+    J = len(iv.names)
     m = n_states - len(INS)
     if not 0 <= m <= J:
         raise ValueError(f"a filter keeps 7 to {len(INS) + J} states, not {n_states}")
@@ -376,8 +400,7 @@ def tune_noise(iv: Intervals, picks: list[Candidate], lo: float = 0.1, hi: float
     picks = [p for p in picks if p.treatment == "noise"]
     if not picks:
         return []
-    names = markov_states()
-    masks = np.array([[nm in p.keep for nm in names] for p in picks])
+    masks = np.array([[nm in p.keep for nm in iv.names] for p in picks])
     left, right = np.full(len(picks), np.log(lo)), np.full(len(picks), np.log(hi))
     best: list[Candidate | None] = [None] * len(picks)
     for _ in range(rounds):

@@ -24,7 +24,7 @@ HELP = "find the best N-state reduced filter: subsets of the Markov states ranke
 def add_arguments(p: argparse.ArgumentParser) -> None:
     common.add_scenario_options(p)
     p.add_argument("--states", default="10,12", metavar="N[,N...]",
-                   help="filter sizes to search, 7 (INS only) to 20 (default 10,12)")
+                   help="filter sizes to search, 7 (INS only) to all the scenario's states (default 10,12)")
     p.add_argument("--treatments", default=",".join(TREATMENTS), metavar="T[,T...]",
                    help="what the filter does with the states it drops: noise, consider, drop (default all three)")
     p.add_argument("--rank-by", choices=tuple(reduction.RANKINGS), default="max",
@@ -51,9 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="with --save: replace a [filters.NAME] the file already has")
 
 
-def _sizes(text: str) -> list[int]:
+def _sizes(text: str, s) -> list[int]:
     out = []
-    top = len(INS) + len(reduction.markov_states())
+    top = len(INS) + len(reduction.markov_states(s))
     for part in (p.strip() for p in text.split(",") if p.strip()):
         if not part.isdigit() or not len(INS) <= int(part) <= top:
             raise UsageError(f"--states: expected filter sizes from {len(INS)} to {top}, got {part!r}")
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     from sim import trajectory  # the nominal orbit; the core takes any trajectory
 
     s = common.scenario_from(args)
-    sizes, treatments = _sizes(args.states), _treatments(args.treatments)
+    sizes, treatments = _sizes(args.states, s), _treatments(args.treatments)
     if args.top < 1 or args.plot < 0 or args.exhaustive_limit < 0:
         raise UsageError("--top must be at least 1, --plot and --exhaustive-limit not negative")
     target_file = _check_save(args, sizes) if args.save else None
@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         traj = trajectory.generate(s, dt=s.filter.step_s)
         iv = reduction.intervals(s, traj)
         timings["model_s"] = time.perf_counter() - t0
-        full = np.ones((1, len(reduction.markov_states())), bool)
+        full = np.ones((1, len(iv.names)), bool)
         ref = reduction.candidates(iv, full, "noise", reduction.evaluate(iv, full, "noise"))[0]
         results = {}
         steps = len(sizes) * len(treatments)
@@ -144,7 +144,7 @@ def _search_size(iv, n: int, treatments: list[str], args, tick) -> dict[str, Any
 
 def _drop_one(iv, treatments: list[str], key) -> dict[str, dict[str, float]]:
     """The ranking's true sigma of the 20-state filter less one Markov state: what each costs."""
-    names = reduction.markov_states()
+    names = iv.names
     masks = ~np.eye(len(names), dtype=bool)
     full = np.ones((1, len(names)), bool)
     base = key(reduction.candidates(iv, full, "noise", reduction.evaluate(iv, full, "noise"))[0])[0]
@@ -164,10 +164,12 @@ def _save_pick(r: dict[str, Any], tuned: bool, key) -> reduction.Candidate:
 
 
 def _plot_and_check(s, traj, iv, ref, r: dict[str, Any], k: int, path: Path, window: str) -> float:
-    """sigma_cal against time of the best ``k`` picks and the 20-state filter, from the step-by-step
-    analysis; returns its largest relative difference from the batched numbers at the updates."""
+    """sigma_cal against time of the best ``k`` picks and the filter with every state, from the
+    step-by-step analysis; returns its largest relative difference from the batched numbers at
+    the updates."""
     picks = (r["tuned"][:1] + [c for c in r["ranked"] if c not in r["tuned"]])[:max(k, 1)]
-    designs = [DESIGNS["20"]] + [c.design(f"#{i + 1}") for i, c in enumerate(picks)]
+    full = ref.design(str(ref.n))
+    designs = [full] + [c.design(f"#{i + 1}") for i, c in enumerate(picks)]
     res = analysis.analyse(s, traj, designs)
     diff = 0.0
     for c, d in zip([ref] + picks, designs, strict=True):
@@ -179,15 +181,15 @@ def _plot_and_check(s, traj, iv, ref, r: dict[str, Any], k: int, path: Path, win
     fig, ax = plt.subplots(figsize=(9, 6.5))
     for c, d in zip([ref] + picks, designs, strict=True):
         a = res[d.name]
-        what = "20-state" if d.name == "20" else f"{d.name} {_describe(c)}"
-        line, = ax.plot(a.t, a.cal_sigma_true_post_deg, lw=2 if d.name == "20" else 1.2, label=f"{what}: true")
+        what = label(full.name) if d is full else f"{d.name} {_describe(c)}"
+        line, = ax.plot(a.t, a.cal_sigma_true_post_deg, lw=2 if d is full else 1.2, label=f"{what}: true")
         ax.plot(a.t, a.cal_sigma_post_deg, ":", color=line.get_color(), label=f"{what}: claimed")
     w, _ = reduction.ranking_window(iv)
     t_w = traj.t[iv.epochs[w]]
     ax.axvspan(t_w[0], t_w[-1], color="0.9", zorder=0, label=f"ranking window ({window})")
     top = 1.5 * max(float(np.max(c.true_post[1:])) for c in [ref] + picks)
     ax.set(xlabel="time (s)", ylabel="calibration sigma (deg)", ylim=(0, top),
-           title=f"Best {picks[0].n}-state filters against the 20-state filter (true against the full truth)")
+           title=f"Best {picks[0].n}-state filters against the {label(full.name)} filter (true against the full truth)")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.12))
     fig.tight_layout()
@@ -239,12 +241,13 @@ def _document(s, window: str, ref, results: dict, checks: dict, timings: dict, t
 
 def _format(doc: dict[str, Any], top: int) -> str:
     ref = doc["reference"]
-    lines = [f"20-state filter: true sigma_cal {ref['true_max_deg']:.3f} deg max over {doc['window']}, "
+    full = label(str(ref["states"]))
+    lines = [f"{full} filter (all states): true sigma_cal {ref['true_max_deg']:.3f} deg max over {doc['window']}, "
              f"{ref['true_rms_deg']:.3f} RMS over the sortie, {ref['true_end_deg']:.3f} at the end "
              f"(claimed {ref['claimed_max_deg']:.3f} / {ref['claimed_rms_deg']:.3f}; claimed/true at least "
              f"{ref['min_claimed_over_true']:.3f})"]
     header = ["rank", "treatment", "keeps besides the 7 INS errors", f"true max {doc['window']}", "true RMS",
-              "true end", "claimed max", "claimed RMS", f"vs 20-state ({doc['rank_by']})",
+              "true end", "claimed max", "claimed RMS", f"vs {ref['states']}-state ({doc['rank_by']})",
               "claimed/true min (where < 1)"]
     for n, r in doc["sizes"].items():
         lines += ["", f"{label(n)} filters ({r['evaluated']} evaluated), by {doc['ranking']} (deg):"]
@@ -258,10 +261,10 @@ def _format(doc: dict[str, Any], top: int) -> str:
             lines.append(report.text_table(header, [_cells(c) for c in r["tuned"]]))
         best = r["best"]
         verdict = "within" if r["within_target"] else "NOT within"
-        lines.append(f"best {label(n)}: {best['vs_20_pct']:+.1f} % against the 20-state filter's true sigma "
+        lines.append(f"best {label(n)}: {best['vs_20_pct']:+.1f} % against the {full} filter's true sigma "
                      f"({doc['compared']}): {verdict} the {doc['target_pct']:g} % target")
         if best["vs_20_pct"] < 0 and doc["models"]["filter"] != doc["models"]["truth"]:
-            lines.append(f"  (below the 20-state filter: its own model is filter.model = {doc['models']['filter']}, "
+            lines.append(f"  (below the {full} filter: its own model is filter.model = {doc['models']['filter']}, "
                          f"the truth's truth.model = {doc['models']['truth']}, so it is not the optimum here)")
         if not r["within_target"]:
             lines += _why_not(r, best)
@@ -333,7 +336,8 @@ def _toml_value(v: Any) -> str:
 def filter_table(name: str, c: reduction.Candidate, note: str) -> str:
     """The TOML of one [filters.NAME] table, with a comment saying where it came from."""
     return (f"# {note}\n[filters.{name}]\nkeep = {_toml_value(list(c.keep))}\n"
-            f"treatment = {_toml_value(c.treatment)}\nnoise_scale = {_toml_value(round(c.noise_scale, 6))}\n")
+            f"treatment = {_toml_value(c.treatment)}\nnoise_scale = {_toml_value(round(c.noise_scale, 6))}\n"
+            f"uses = {_toml_value(list(c.uses))}\n")
 
 
 def _without_table(text: str, name: str) -> str:
