@@ -230,3 +230,53 @@ def test_spoofed_gnss_through_tcp_live_then_tlog_and_mcap(tmp_path):
         offline.append(q.smoothed_profiles())
     assert offline[0]["20g"]["error_deg"].tolist() == offline[0]["20"]["error_deg"].tolist()
     assert [o["20"]["error_deg"].tolist() for o in offline][0] == offline[1]["20"]["error_deg"].tolist()
+
+
+def test_shots_on_a_second_target_through_tcp_live_and_mcap(tmp_path):
+    """A scenario with a surveyed target 3 km east, the laser alternating every 30 s: sim -> TCP
+    -> live gateway recording MCAP -> processed again. Each shot reaches its target's model
+    (both targets used, nothing dropped), the second target breaks the heading symmetry
+    (sigma_cal well below the station-only sortie's) and the bins stay within 3 sigma of truth."""
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    from sim.station import station_error_deg
+    from vorcal_link.gateway import Gateway
+
+    toml = tmp_path / "t.toml"
+    toml.write_text('[orbit]\ncircuits = 1.2\n\n[sensors]\ntarget_cycle = [0, 1]\n\n'
+                    '[[targets]]\nname = "T1"\neast_m = 3000.0\n')
+    s = config.load(toml)
+    plain = config.load(overrides={"orbit.circuits": 1.2})
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    gw = Gateway(s, f"tcpin:127.0.0.1:{port}", record=tmp_path / "s.mcap",
+                 truth_profile=lambda b: station_error_deg(b, s))
+    gw.start()
+    time.sleep(0.3)
+    sim = subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"tcp:127.0.0.1:{port}",
+                            "--rate", "max", "--scenario", str(toml)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        sim.wait(timeout=300)
+        gw.wait_idle(0.3)
+        snap = gw.snapshot()
+    finally:
+        gw.stop()
+    assert sim.returncode == 0, sim.stderr.read().decode()
+    p = gw.pipeline
+    assert set(p.shots_by_target) == {0, 1} and abs(p.shots_by_target[0] - p.shots_by_target[1]) <= 1
+    assert not any("dropped" in text for (_, text) in p.notice_counts)
+    assert snap.laser_target in ("VOR station", "T1")
+    assert _within_3_sigma(p.tracks["20"]) >= 0.95
+    with_target = p.tracks["20"].status.sigma_cal_deg
+    ref = Pipeline(plain)
+    feed(ref, _sortie_messages(dialect.load(), plain))
+    assert with_target < 0.5 * ref.tracks["20"].status.sigma_cal_deg
+    g2 = Gateway(s, str(tmp_path / "s.mcap"))
+    g2.run()
+    assert g2.pipeline.shots_by_target == p.shots_by_target
+    assert g2.pipeline.tracks["20"].status.sigma_cal_deg == pytest.approx(with_target, rel=1e-6)

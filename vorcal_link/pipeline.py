@@ -313,6 +313,7 @@ class Pipeline:
         self.integrity = GnssIntegrity(s)
         self.gnss_replaced: set[str] = set()  # GNSS-aided filters reset after a detected spoof
         self.current_target: int | None = None  # target of the last laser shot used
+        self.shots_by_target: dict[int, int] = {}
 
     # ------------------------------------------------------------------ input
 
@@ -608,6 +609,7 @@ class Pipeline:
                 self.notice_counts[key] += 1
             return
         self.current_target = target
+        self.shots_by_target[target] = self.shots_by_target.get(target, 0) + 1
         lat, lon, alt, _, _ = self.ins.position_at(t)
         roll, pitch, yaw = self.ins.attitude_at(t)
         z = np.full(3, np.nan)

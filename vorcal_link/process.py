@@ -24,7 +24,8 @@ def summarise(pipeline: Pipeline, smoothed: bool) -> dict:
                  "elapsed_s": pipeline.elapsed_s, "bin_deg": s.calibration.bin_deg,
                  "filter_model": s.filter.model, "reduced_treatment": s.filter.reduced_treatment, "filters": {},
                  "notices": [{"level": lv, "text": tx, "count": n} for (lv, tx), n in pipeline.notice_counts.items()],
-                 "vor_sources": dict(pipeline.vor_sources), "gnss": pipeline.gnss_summary()}
+                 "vor_sources": dict(pipeline.vor_sources), "gnss": pipeline.gnss_summary(),
+                 "laser_shots": {pipeline.target_name(k): v for k, v in sorted(pipeline.shots_by_target.items())}}
     for name, table in filtered.items():
         tr = pipeline.tracks[name]
         entry: dict = {"states": list(tr.filt.design.keep), "profile": table}
