@@ -978,6 +978,10 @@ class Pipeline:
                 prof.add(np.degrees(bearing[use]), err[use], sigma[use])
             out[name] = prof.table()
             out[name]["validity"] = np.where(prof.count > 0, tr.profile.validity(), "ok").astype(object)
+            if self.truth_profile is not None and len(v):  # simulation: error against the true station
+                res = calibration.Profile(self.s.calibration.bin_deg)
+                res.add(np.degrees(bearing[use]), err[use] - self.truth_profile(bearing[use]), sigma[use])
+                out[name]["true_residual_deg"] = res.table()["error_deg"]
         for name in self.gnss_replaced:
             out[name] = out[self.reference.filt.name]
         return {name: out[name] for name in self.tracks}

@@ -53,13 +53,22 @@ def summarise(pipeline: Pipeline, smoothed: bool) -> dict:
             res = tr.truth_residual.table()
             ok = res["count"] > 0
             entry["abs_error_vs_truth_deg"] = {"mean": float(e.mean()), "max": float(e.max())}
-            entry["bins_vs_truth"] = {
-                "rms_deg": float(np.sqrt(np.mean(res["error_deg"][ok] ** 2))),
-                "mean_sigma_deg": float(np.mean(res["sigma_deg"][ok])),
-                "within_3_sigma": float(np.mean(np.abs(res["error_deg"][ok]) <= 3 * res["sigma_deg"][ok])),
-            }
+            entry["bins_vs_truth"] = truth_scores(res["error_deg"][ok], res["sigma_deg"][ok])
+            sm = smooth.get(name)
+            if sm is not None and "true_residual_deg" in sm:
+                filled = sm["count"] > 0
+                entry["bins_vs_truth_smoothed"] = truth_scores(sm["true_residual_deg"][filled],
+                                                               sm["sigma_deg"][filled])
         out["filters"][name] = entry
     return out
+
+
+def truth_scores(residual: np.ndarray, sigma: np.ndarray) -> dict:
+    """Bins against the simulator's true station error: rms, mean sigma, the fraction within
+    3 sigma, and residual / sigma per bin (a consistent profile has them ~ N(0, 1))."""
+    return {"rms_deg": float(np.sqrt(np.mean(residual**2))), "mean_sigma_deg": float(np.mean(sigma)),
+            "within_3_sigma": float(np.mean(np.abs(residual) <= 3 * sigma)),
+            "error_over_sigma": (residual / sigma).tolist()}
 
 
 def write_report(pipeline: Pipeline, out: Path, smoothed: bool = True, extra: dict | None = None) -> Path:

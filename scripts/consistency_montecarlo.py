@@ -1,0 +1,93 @@
+"""Monte-Carlo consistency of the shipped defaults: every filter, linear and nonlinear truth.
+
+    python scripts/consistency_montecarlo.py                 # 10,000 runs each (about 10 min)
+    python scripts/consistency_montecarlo.py --runs 1000 --truth nonlinear
+
+For each truth and filter, with every run counted (none is dropped as diverged):
+
+* diverged: runs whose position NEES after some update (from the second on) exceeds
+  chi2(2) at 1 - 1e-6 (McResult.diverged);
+* full-state NEES: the fraction of update epochs whose run-average NEES of all the states the
+  filter carries lies inside its two-sided 99 % chi-square band;
+* sigma: the fraction of epochs (after the first update) whose Monte-Carlo sample variance of
+  the calibration error is inside the two-sided 99 % chi-square band of the covariance
+  analysis's true sigma (the sampling band of N runs), and the largest MC / covariance ratio;
+* gated: innovation components rejected, over all runs and epochs.
+
+Prints a Markdown table (the one in docs/FILTERS.md) and, with --json, the numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import chi2
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from sim.montecarlo import run_montecarlo  # noqa: E402
+from vorcal_link import config  # noqa: E402
+from vorcal_link.filters import DESIGNS  # noqa: E402
+
+
+def sigma_inside(err: np.ndarray, sigma: np.ndarray, p: float = 0.99) -> np.ndarray:
+    """sum(e^2) / sigma^2 ~ chi2(N) per epoch for N zero-mean runs: inside the two-sided p band?"""
+    n = err.shape[0]
+    stat = np.sum(err**2, axis=0) / sigma**2
+    lo, hi = chi2.ppf([(1 - p) / 2, (1 + p) / 2], n)
+    return (stat >= lo) & (stat <= hi)
+
+
+def row(truth: str, r) -> dict:
+    m = slice(1, None)  # the first update starts from the 3 km prior
+    ratio = r.std_post_deg[m] / r.cov_true_post_deg[m]
+    return {
+        "truth": truth, "filter": r.name, "runs": r.runs, "states": r.n,
+        "diverged": int(r.diverged.sum()),
+        "full_nees_inside": r.fraction_inside("full_post"), "pos_nees_inside": r.fraction_inside("pos_post"),
+        "sigma_inside": float(sigma_inside(r.err_post_deg[:, m], r.cov_true_post_deg[m]).mean()),
+        "sigma_ratio_max": float(ratio.max()), "sigma_ratio_mean": float(ratio.mean()),
+        "claimed_over_true_min": float((r.cov_claimed_post_deg[m] / r.cov_true_post_deg[m]).min()),
+        "gated": int(r.gated.sum()),
+    }
+
+
+def markdown(rows: list[dict]) -> str:
+    out = ["| truth | filter | runs | diverged | full-state NEES in its 99 % band | MC σ in its 99 % band "
+           "| MC σ / covariance σ, mean (max) | gated |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['truth']} | {r['filter']}-state | {r['runs']} | {r['diverged']} "
+                   f"| {100 * r['full_nees_inside']:.0f} % of epochs | {100 * r['sigma_inside']:.0f} % of epochs "
+                   f"| {r['sigma_ratio_mean']:.3f} ({r['sigma_ratio_max']:.3f}) | {r['gated']} |")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=10_000)
+    ap.add_argument("--truth", choices=("linear", "nonlinear", "both"), default="both")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    s = config.load(overrides={"sim.seed": args.seed})
+    rows = []
+    for truth in (("linear", "nonlinear") if args.truth == "both" else (args.truth,)):
+        t0 = time.perf_counter()
+        res = run_montecarlo(s, args.runs, truth, list(DESIGNS.values()))
+        print(f"{truth}: {args.runs} runs in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+        rows += [row(truth, r) for r in res.values()]
+    print(f"filter model {s.filter.model}, truth model {s.truth.model}, reduced filters "
+          f"{s.filter.reduced_treatment}, seed {args.seed}")
+    print(markdown(rows))
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
