@@ -187,3 +187,17 @@ def test_a_users_filter_names_its_measurements_and_optional_states():
     assert got["plain"].states(space) == model.STATES[:7] + ("na_N",)  # b_az only if listed
     with pytest.raises(ConfigError, match=r"filters\.g\.uses"):
         Scenario().replace(**{"filters.g.uses": ["radar"]})
+
+
+def test_the_treatment_line_names_the_filters_that_choose_their_own():
+    from vorcal_link.filters import treatment_summary
+
+    s = Scenario().replace(**{"filters.a.keep": ["na_N"], "filters.a.treatment": "drop",
+                              "filters.b.keep": ["na_N"], "filters.b.treatment": s_default(),
+                              "filters.c.keep": list(model.STATES[7:]), "filters.c.treatment": "drop"})
+    designs = parse_filters("20,10,a,b,c", s)
+    assert treatment_summary(s, designs) == f"{s_default()} (a: drop)"  # c keeps every state: nothing dropped
+
+
+def s_default() -> str:
+    return Scenario().filter.reduced_treatment

@@ -106,6 +106,15 @@ def treatment(s: Scenario, design: FilterDesign) -> str:
 OPTIONAL_STATES = model.AZIMUTH_BIAS + model.GNSS_BIAS
 
 
+def treatment_summary(s: Scenario, designs: list[FilterDesign]) -> str:
+    """The scenario's treatment of dropped states, naming the reduced filters that choose
+    another: 'consider (mine: drop)'."""
+    space = model.state_space(s)
+    own = [f"{d.name}: {treatment(s, d)}" for d in designs
+           if len(d.states(space)) < space.n and treatment(s, d) != s.filter.reduced_treatment]
+    return s.filter.reduced_treatment + (f" ({', '.join(own)})" if own else "")
+
+
 def design_from_spec(name: str, spec) -> FilterDesign:
     """A :class:`FilterDesign` from a scenario's ``[filters.NAME]`` (a config.FilterSpec): the
     INS errors and the states ``keep`` lists, optional ones included only if listed."""

@@ -9,6 +9,7 @@ import numpy as np
 
 from .. import analysis, report
 from ..filters import label as filter_label
+from ..filters import treatment_summary
 from . import common
 
 HELP = "covariance analysis of the 20-, 12- and 10-state filters over a sortie"
@@ -39,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         print(report.dumps(doc))
     else:
         print(f"filter model: {s.filter.model}; truth model: {s.truth.model}; "
-              f"reduced filters: {s.filter.reduced_treatment}")
+              f"reduced filters: {treatment_summary(s, designs)}")
         print(format_summary(rows))
         print(f"\nwrote CSV and PNG files to {out}/", file=sys.stderr)
     return 0

@@ -11,6 +11,7 @@ import numpy as np
 from .. import analysis, report
 from ..errors import UsageError
 from ..filters import label as filter_label
+from ..filters import treatment_summary
 from . import common
 
 HELP = "Monte Carlo of the calibration error (linear or nonlinear truth) against the covariance analysis"
@@ -85,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         print(report.dumps(doc))
     else:
         print(f"filter model: {s.filter.model}; truth model: {s.truth.model}; "
-              f"reduced filters: {s.filter.reduced_treatment}")
+              f"reduced filters: {treatment_summary(s, designs)}")
         print(format_summary(rows, runs, truth))
         print(f"\nwrote CSV and PNG files to {out}/", file=sys.stderr)
     return 0
