@@ -160,9 +160,29 @@ def encode(mav, e: Emission, s: Scenario, t_unix0: float) -> list:
     raise ValueError(e.kind)
 
 
-def encode_payload(pmav, e: Emission, s: Scenario, t_unix0: float, wrapped: bool = False) -> list[bytes]:
+def _record_gnss(s: Scenario, fix: tuple | None) -> dict:
+    """The GNSS fields of an asv-soft record from a GNSS emission's values (none: no fix)."""
+    if fix is None or fix[5] < 2:
+        return dict(gnss_fix_type=0, gnss_lat=0, gnss_lon=0, gnss_alt=0, gnss_eph=65535, gnss_epv=65535,
+                    gnss_vel=65535, gnss_satellites_visible=255, gnss_alt_ellipsoid=0, gnss_h_acc=0, gnss_v_acc=0,
+                    gnss_vel_acc=0)
+    lat, lon, alt, v_n, v_e, fix_type = fix
+    g = s.gnss.grade_values()
+    alt_mm = int(round(alt * 1000))
+    return dict(gnss_fix_type=int(fix_type), gnss_lat=int(round(np.degrees(lat) * 1e7)),
+                gnss_lon=int(round(np.degrees(lon) * 1e7)), gnss_alt=alt_mm, gnss_eph=100, gnss_epv=150,
+                gnss_vel=65535 if v_n is None else int(round(np.hypot(v_n, v_e) * 100)), gnss_satellites_visible=12,
+                gnss_alt_ellipsoid=alt_mm,
+                gnss_h_acc=int(round(np.hypot(g.white_horizontal_m, g.bias_horizontal_m) * 1e3)),
+                gnss_v_acc=int(round(np.hypot(g.white_vertical_m, g.bias_vertical_m) * 1e3)),
+                gnss_vel_acc=int(round(g.velocity_mps * 1e3)))
+
+
+def encode_payload(pmav, e: Emission, s: Scenario, t_unix0: float, wrapped: bool = False,
+                   fix: tuple | None = None) -> list[bytes]:
     """Frames an asv-soft SDR payload in VOR mode sends for one emission (``pmav`` is its
-    MAVLink object): its heartbeat each second, a VOR record per receiver sample."""
+    MAVLink object): its heartbeat each second, a VOR record per receiver sample. ``fix`` is
+    the payload receiver's latest GNSS fix (the GNSS emission's values), carried in the record."""
     from vorcal_link import asv_sdr
 
     if e.kind == "HEARTBEAT":
@@ -180,8 +200,7 @@ def encode_payload(pmav, e: Emission, s: Scenario, t_unix0: float, wrapped: bool
     rec = pmav.asv_sdr_record_data_vor_encode(
         data_index=int(round(e.t * s.station.receiver_rate_hz)), record_guid=[0] * 16,
         time_unix_usec=int(round((t_unix0 + e.t) * 1e6)),
-        gnss_fix_type=0, gnss_lat=0, gnss_lon=0, gnss_alt=0, gnss_eph=65535, gnss_epv=65535, gnss_vel=65535,
-        gnss_satellites_visible=255, gnss_alt_ellipsoid=0, gnss_h_acc=0, gnss_v_acc=0, gnss_vel_acc=0,
+        **_record_gnss(s, fix),
         lat=lat_e7, lon=lon_e7, alt=int(round(alt * 1e3)), relative_alt=int(round((alt - s.station.alt_m) * 1e3)),
         vx=int(round(v_n * 100)), vy=int(round(v_e * 100)), vz=0,
         hdg=int(round(np.degrees(heading) * 100)) % 36000, roll=float(roll), pitch=0.0, yaw=yaw,
@@ -278,6 +297,7 @@ def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: 
             else:
                 raw_write(data)
     payload = vor_source == "asv-sdr"
+    payload_fix = None
     pmav = mod.MAVLink(None, srcSystem=mav.srcSystem, srcComponent=PAYLOAD_COMPONENT)
     pmav.signing = mav.signing  # the payload signs with the aircraft's link key, if it signs
     sent = 0
@@ -290,8 +310,10 @@ def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: 
                 lag = e.t / rate - (time.monotonic() - wall0)
                 if lag > 0.002:
                     time.sleep(lag)
+            if payload and e.kind == "GNSS":
+                payload_fix = e.values  # the payload's own receiver sees the same sky
             if payload and e.kind in ("VOR", "HEARTBEAT"):
-                for frame in encode_payload(pmav, e, s, t_unix0, asv_wrapped):
+                for frame in encode_payload(pmav, e, s, t_unix0, asv_wrapped, payload_fix):
                     write_frame(frame, e.t)
                     sent += 1
             if payload and e.kind == "VOR":

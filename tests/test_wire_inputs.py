@@ -280,3 +280,28 @@ def test_shots_on_a_second_target_through_tcp_live_and_mcap(tmp_path):
     g2.run()
     assert g2.pipeline.shots_by_target == p.shots_by_target
     assert g2.pipeline.tracks["20"].status.sigma_cal_deg == pytest.approx(with_target, rel=1e-6)
+
+
+def test_asv_payload_gnss_fields_are_aiding_once_per_fix(tmp_path):
+    """The payload's records carry its receiver's latest fix at 5 Hz; without GPS_RAW_INT they
+    are the GNSS source, each fix counted once (1 Hz), and honest fixes pass the check."""
+    import subprocess
+    import sys
+
+    from vorcal_link import logs
+    from vorcal_link.decode import make_decoder
+
+    sets = ["--set", "orbit.circuits=0.5", "--set", "gnss.enabled=true"]
+    r = subprocess.run([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", str(tmp_path / "p.tlog"), "--rate",
+                        "max", "--vor-source", "asv-sdr", *sets], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    mod = dialect.load()
+    decode = make_decoder(mod, ())
+    msgs = [decode(rec.raw) for rec in logs.open_log(tmp_path / "p.tlog")]
+    records = sum(m.get_type() == "ASV_SDR_RECORD_DATA_VOR" for m in msgs)
+    msgs = [m for m in msgs if m.get_type() != "GPS_RAW_INT"]
+    p = feed(Pipeline(config.load(overrides={"orbit.circuits": 0.5, "gnss.enabled": True})), msgs)
+    info = p.integrity.info
+    assert p.gnss_source[0] == "ASV_SDR_RECORD_DATA_VOR"
+    assert abs(info.fixes - records / 5) <= 2  # 5 records per fix
+    assert info.state == "ok" and info.rejected <= 2 and info.used > 0.8 * info.fixes

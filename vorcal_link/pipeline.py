@@ -312,6 +312,7 @@ class Pipeline:
         self.gnss_source: tuple | None = None
         self.integrity = GnssIntegrity(s)
         self.gnss_replaced: set[str] = set()  # GNSS-aided filters reset after a detected spoof
+        self._last_record_fix: tuple | None = None
         self.current_target: int | None = None  # target of the last laser shot used
         self.shots_by_target: dict[int, int] = {}
 
@@ -454,8 +455,11 @@ class Pipeline:
             self.unplaced.append((int(m.time_unix_usec), float(m.azimuth)))
             return
         self._queue_vor((int(m.time_unix_usec) - self.unix_offset_us) / 1e6, float(m.azimuth), "asv-sdr payload")
-        if m.gnss_fix_type >= gnss.FIX_2D:
+        # the record repeats the receiver's latest fix at the record rate: a fix counts once
+        fix_key = (m.gnss_lat, m.gnss_lon, m.gnss_alt, m.gnss_fix_type)
+        if m.gnss_fix_type >= gnss.FIX_2D and fix_key != self._last_record_fix:
             self._queue_gnss(gnss.from_asv_record(m, self.unix_offset_us), m)
+        self._last_record_fix = fix_key
 
     def _on_sim_state(self, m: Any) -> None:
         lat = m.lat_int * 1e-7 if getattr(m, "lat_int", 0) else m.lat
