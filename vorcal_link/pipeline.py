@@ -513,6 +513,8 @@ class Pipeline:
             t_next = min(t_meas[0] if t_meas else math.inf, t_vor, t_gnss, t_step)
             if t_next > until and not (t_meas and t_meas[0] == t_next):
                 break
+            if t_meas is None and self.pending and t_next >= min(self.pending) / 1e6:
+                break  # a shot waits for its pair: nothing after it goes first, however they arrive
             if t_gnss == t_next and t_gnss <= until:
                 self._process_gnss(self.gnss_queue.popleft())
             elif t_meas and t_meas[0] == t_next:  # a shot first: a VOR sample at its instant sees it
@@ -520,11 +522,10 @@ class Pipeline:
                 self._propagate_to(t_next)
                 if self.t_filter <= t_next:  # not inside a gap the filters re-acquired across
                     self._process_measurement(t_meas[0], t_meas[1])
-            elif t_vor == t_next and t_vor <= until:
-                horizon = min(t_step, until)
+            elif t_vor == t_next and t_vor <= until and t_vor < t_step:  # at a step's instant: after it
                 t_shot = t_meas[0] if t_meas else math.inf
                 batch = []
-                while self.vor_queue and self.vor_queue[0][0] <= horizon and self.vor_queue[0][0] < t_shot:
+                while self.vor_queue and self.vor_queue[0][0] <= until and self.vor_queue[0][0] < min(t_shot, t_step):
                     batch.append(self.vor_queue.popleft())
                 self._process_vor(batch)
             else:

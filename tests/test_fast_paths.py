@@ -1,0 +1,105 @@
+"""The fast paths give the same profiles as a plain reference path on the same recorded sortie.
+
+Fast (what `vorcal process` runs): messages in batches of hundreds, VOR samples placed several
+at a time, one A per step shared by the filters, each step's Phi and Qd rebuilt on the backward
+pass from stored kinematics, our own RTS. Reference: one message at a time (so every VOR sample is handled on
+its own, the moment it can be placed), each step's Phi and Qd kept exactly as the forward pass
+composed them, and filterpy's ``rts_smoother``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from filterpy.kalman import rts_smoother
+
+from vorcal_link import cli, config
+from vorcal_link.gateway import Gateway
+from vorcal_link.pipeline import Pipeline
+
+SORTIE_S = 420  # three laser updates after the first fix: enough for a smoother to move the profile
+
+
+class CapturedHistory:
+    """Keeps what the forward pass computed: x, P and the composed (Phi, Qd) into each record."""
+
+    def __init__(self, filt) -> None:
+        self.records: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        n = filt.n
+        self._Phi, self._Q = np.eye(n), np.zeros((n, n))
+        forward = filt.propagate_with
+
+        def capture(Phi: np.ndarray, Qd: np.ndarray) -> None:
+            self._Phi, self._Q = Phi @ self._Phi, Phi @ self._Q @ Phi.T + Qd
+            forward(Phi, Qd)
+
+        filt.propagate_with = capture
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def add_segment(self, *kinematics: float) -> None:
+        pass  # the transition is captured as the filter applies it
+
+    def add_break(self) -> None:
+        raise AssertionError("the nominal sortie has no gap")
+
+    def add_state(self, t: float, x: np.ndarray, P: np.ndarray) -> None:
+        self.records.append((t, x.copy(), P.copy(), self._Phi, self._Q))
+        self._Phi, self._Q = np.eye(len(x)), np.zeros((len(x), len(x)))
+
+    def smooth(self):
+        t = np.array([r[0] for r in self.records])
+        xs, Ps = np.array([r[1] for r in self.records]), np.array([r[2] for r in self.records])
+        Fs, Qs = np.array([r[3] for r in self.records]), np.array([r[4] for r in self.records])
+        # filterpy takes Fs[k] as the step from k to k+1 (ours are into k), and inverts the
+        # predicted covariance as it is, so it runs in states scaled to unit prior sigma
+        T = 1.0 / np.sqrt(np.diag(Ps[0]))
+        sF = np.concatenate([Fs[1:], Fs[:1]]) * T[:, None] / T[None, :]
+        sQ = np.concatenate([Qs[1:], Qs[:1]]) * T[:, None] * T[None, :]
+        x_s, P_s, _, _ = rts_smoother(xs * T, Ps * T[:, None] * T[None, :], sF, sQ)
+        P_s = P_s / T[:, None] / T[None, :]
+        return t, x_s / T, P_s[:, :4, :4]
+
+
+class ReferencePipeline(Pipeline):
+    def __init__(self, *args, **kw) -> None:
+        super().__init__(*args, **kw)
+        for tr in self.tracks.values():
+            tr.history = CapturedHistory(tr.filt)
+
+    def feed_many(self, msgs) -> list[dict]:
+        out: list[dict] = []
+        for m in msgs:
+            out += super().feed_many((m,))
+        return out
+
+
+@pytest.fixture(scope="module")
+def sortie(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("fast") / "sortie.tlog"
+    assert cli.main(["sim", "--out", str(path), "--rate", "max", "--duration", str(SORTIE_S)]) == 0
+    return path
+
+
+def test_fast_and_reference_paths_give_the_same_profiles(sortie):
+    s = config.load()
+    fast = Gateway(s, str(sortie), keep_history=True)
+    fast.run()
+    ref = Gateway(s, str(sortie), keep_history=True)
+    ref.pipeline = ReferencePipeline(s, keep_history=True)
+    ref.run()
+    assert fast.pipeline.message_count == ref.pipeline.message_count > 10_000
+    for kind in ("filtered", "smoothed"):
+        a = fast.pipeline.profile_tables() if kind == "filtered" else fast.pipeline.smoothed_profiles()
+        b = ref.pipeline.profile_tables() if kind == "filtered" else ref.pipeline.smoothed_profiles()
+        for name in a:
+            assert a[name]["count"].sum() > 100, (kind, name)
+            np.testing.assert_array_equal(a[name]["count"], b[name]["count"], err_msg=f"{kind} {name}")
+            for col in ("error_deg", "sigma_deg"):
+                np.testing.assert_allclose(a[name][col], b[name][col], rtol=0, atol=1e-9, err_msg=f"{kind} {name}")
+    # the smoother did something: the smoothed profile is not the filtered one
+    f20, s20 = fast.pipeline.profile_tables()["20"], fast.pipeline.smoothed_profiles()["20"]
+    assert np.nanmax(np.abs(f20["error_deg"] - s20["error_deg"])) > 1e-3
