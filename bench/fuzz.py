@@ -39,6 +39,7 @@ from pymavlink import mavutil  # noqa: E402
 from vorcal_link import config, dialect, link, logs  # noqa: E402
 from vorcal_link.config import Scenario  # noqa: E402
 from vorcal_link.pipeline import Pipeline  # noqa: E402
+from vorcal_link.validate import RULES  # noqa: E402
 
 MOD = dialect.load()
 # A sortie with a laser shot every 2 s: a few seconds of stream then holds several filter updates.
@@ -296,7 +297,8 @@ def make_receiver(chunks: Iterable[bytes], datagrams: bool = True, validator: li
     conn = ByteFeed(chunks)
     if key is not None:
         link.apply_signing(conn, link.SigningConfig(key))
-    rx = link.MavlinkReceiver(conn, max_batch=1 << 30)
+    # locked on the sortie's aircraft, as the gateway is after the warm-up
+    rx = link.MavlinkReceiver(conn, max_batch=1 << 30, source=link.SourcePolicy(lock=(1, None)))
     rx._is_udp = datagrams  # the receiver keys its datagram handling on the mavutil class
     if validator is not None:
         rx.validator = validator
@@ -375,7 +377,8 @@ def warm_start(warm_s: float = 8.0, window_s: float = 3.0, seed: int = 1) -> War
     t_of = []
     for f in frames:
         m = dec.decode(bytearray(f))
-        tf = link._TIME_FIELD.get(m.get_type())
+        rule = RULES.get(m.get_type())
+        tf = rule.time_field if rule else None
         t = getattr(m, tf) if tf else None
         t_of.append(None if t is None else (t / 1e3 if tf.endswith("_ms") else t / 1e6))
     split = next(k for k, t in enumerate(t_of) if t is not None and t - t_of[0] >= warm_s)

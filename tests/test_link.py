@@ -523,26 +523,78 @@ def test_field_validation(msg, reason):
 
 
 def test_time_order_and_duplicates():
-    st = ValidatorState(restart_after=3)
+    st = ValidatorState()
 
-    def v(t: int, range_m: float = 1000.0, sysid: int = 1) -> str | None:
+    def v(t: int, range_m: float = 1000.0, sysid: int = 1, rx: float | None = None) -> str | None:
         m = mod.MAVLink_vorcal_laser_range_message(t, range_m, 0.5, 1)
-        return validate(decoded(m, sysid=sysid), st)
+        return validate(decoded(m, sysid=sysid), st, rx)
 
     assert v(100) is None
     assert v(100) == "duplicate"
-    assert v(100, range_m=1001.0) is None  # same time, new value: accepted
+    assert v(100, range_m=1001.0) == "conflict"  # same source, same time, other values
     assert v(99) == "time_backwards"
     assert v(50, sysid=2) is None  # another sender has its own clock
     assert v(200_000_000) is None  # 200 s
-    # a sender restart: consecutive increasing times far (> restart_margin_s) behind the last one
-    assert [v(t) for t in (1, 2, 3, 4)] == ["time_backwards", "time_backwards", None, None]
-    assert st.restarts == 1
-    assert v(2) == "time_backwards"
     # late packets (less than the margin behind) never pass for a restart, however many
-    assert v(10_000_000) is None
-    assert {v(t) for t in range(9_000_000, 9_000_010)} == {"time_backwards"}
-    assert st.restarts == 1
+    assert {v(t) for t in range(195_000_000, 195_000_010)} == {"time_backwards"}
+    assert st.restarts == 0
+
+
+def _stamped(mtype: str, t_s: float, sysid: int = 1):
+    if mtype == "ATTITUDE":
+        m = mod.MAVLink_attitude_message(int(t_s * 1e3), 0.0, 0.0, 0.0, 0, 0, 0)
+    elif mtype == "GLOBAL_POSITION_INT":
+        m = mod.MAVLink_global_position_int_message(int(t_s * 1e3), 0, 0, 0, 0, 0, 0, 0, 0)
+    else:
+        m = mod.MAVLink_vorcal_vor_radial_message(int(t_s * 1e6), 10.0, b"KJE", 112300, -70.0, 1)
+    return decoded(m, sysid=sysid)
+
+
+def test_a_new_streams_first_packet_is_judged_against_the_senders_clock():
+    st = ValidatorState()
+    assert validate(_stamped("ATTITUDE", 1000.0), st, 0.0) is None
+    assert validate(_stamped("GLOBAL_POSITION_INT", 1000.1), st, 0.0) is None
+    # a VOR stream's first packet, a day ahead or an hour behind the aircraft's clock
+    assert validate(_stamped("VORCAL_VOR_RADIAL", 87_400.0), st, 0.1) == "time_jump"
+    assert validate(_stamped("VORCAL_VOR_RADIAL", 1000.05), st, 0.1) is None  # on the clock
+    assert validate(_stamped("VORCAL_VOR_RADIAL", 100.0), st, 0.2) == "time_backwards"
+
+
+def test_a_jump_needs_several_streams_over_seconds_with_the_old_clock_silent():
+    st = ValidatorState()
+    rx = 0.0
+    for k in range(10):
+        assert validate(_stamped("ATTITUDE", 1000.0 + 0.1 * k), st, rx := rx + 0.1) is None
+    # two packets, even from two streams, do not move the clock (the old guard took the second
+    # as confirming the first)
+    assert validate(_stamped("ATTITUDE", 90_000.0), st, rx := rx + 0.01) == "time_jump"
+    assert validate(_stamped("GLOBAL_POSITION_INT", 90_000.1), st, rx := rx + 0.01) == "time_jump"
+    # a forger sending for seconds cannot either, while the aircraft keeps talking on the old clock
+    for k in range(50):
+        assert validate(_stamped("ATTITUDE", 90_000.2 + 0.1 * k), st, rx := rx + 0.05) == "time_jump"
+        assert validate(_stamped("GLOBAL_POSITION_INT", 1001.0 + 0.1 * k), st, rx + 0.001) is None
+    assert st.jumps == 0
+    # a real restart: the old clock falls silent and every stream agrees on the new one
+    t_new = 20.0
+    results = []
+    for k in range(40):
+        results.append(validate(_stamped("ATTITUDE", t_new + 0.1 * k), st, rx := rx + 0.1))
+        results.append(validate(_stamped("GLOBAL_POSITION_INT", t_new + 0.1 * k + 0.05), st, rx + 0.01))
+    first_ok = results.index(None)
+    assert set(results[:first_ok]) == {"time_backwards"} and set(results[first_ok:]) == {None}
+    assert 1.0 <= first_ok * 0.05 <= 1.2  # about confirm_s of data lost, no more
+    assert st.restarts == 1 and st.rebased[-1][0] == 1
+
+
+def test_validator_state_is_bounded_under_a_flood_of_stream_keys():
+    st = ValidatorState()
+    for sysid in range(1, 256):
+        for comp in range(0, 40):
+            for f in (20, 12, 10):
+                m = mod.MAVLink_vorcal_filter_status_message(1000 + comp, f, 0.1, 1, 1, 1, 0, 1, 0)
+                validate(decoded(m, sysid=sysid, compid=comp), st, 0.0)
+    assert len(st.streams) <= st.max_streams and len(st.clocks) <= st.max_senders
+    assert st.evicted > 0
 
 
 def test_profile_points_are_ordered_per_bin_and_filter():
@@ -593,8 +645,10 @@ def test_sequence_gap_loss_counting(udp):
         for seq in (10, 20):  # another sender's gaps are its own
             other.mav.seq = seq
             link.send(other, laser(other, next(t)))
-        assert len(collect(rx, 8)) == 8
+        assert len(collect(rx, 6)) == 6  # the other sender's aircraft messages are refused, but
+        settle(rx, lambda: rx.stats().rejects.get("other_source") == 2)  # their sequence counts
         st = rx.stats()
+        assert st.other_sources == {(77, 191): 2} and st.source == "42"
         assert st.packets_received == 8
         assert st.packets_lost == 4 + 9
         assert st.loss_by_source[(42, 191)] == pytest.approx(4 / 10)

@@ -33,20 +33,24 @@ def test_a_far_future_vor_sample_does_not_block_the_ones_behind_it():
 
 
 def test_late_ins_samples_are_inserted_in_order_and_change_nothing():
-    """Shuffling the INS samples within 0.3 s gives the same profile as in order: late ones fill
-    their place instead of being dropped (the old buffer dropped every sample older than its newest)."""
+    """Shuffling the INS samples within 0.3 s leaves the INS buffer exactly as in order: late
+    ones fill their place instead of being dropped (the old buffer dropped every sample older
+    than its newest). The profile differs at most by the odd VOR sample placed while the INS
+    was extrapolated rather than interpolated."""
     s, msgs = _warm_pipeline(60.0)
     ref = Pipeline(s)
-    ref.feed_many(msgs)
+    for m in msgs:
+        ref.feed(m)
     rnd = random.Random(3)
     jittered = sorted(enumerate(msgs), key=lambda im: im[0] + (rnd.uniform(0, 15) if im[1].get_type() in
                                                                   ("ATTITUDE", "GLOBAL_POSITION_INT") else 0))
     p = Pipeline(s)
     for _, m in jittered:
         p.feed(m)
-    assert len(p.ins.att_t) == len(ref.ins.att_t) and list(p.ins.att_t) == sorted(p.ins.att_t)
-    a, b = ref.profile_tables()["20"], p.profile_tables()["20"]
-    assert np.array_equal(a["count"], b["count"])
+    assert list(p.ins.att_t) == list(ref.ins.att_t) and list(p.ins.pos_t) == list(ref.ins.pos_t)
+    assert np.array_equal(np.array(p.ins.att), np.array(ref.ins.att))
+    a, b = ref.profile_tables()["20"]["count"], p.profile_tables()["20"]["count"]
+    assert a.sum() > 100 and abs(int(a.sum()) - int(b.sum())) <= 2
 
 
 def test_one_old_sample_does_not_empty_the_ins_buffer():

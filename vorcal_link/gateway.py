@@ -23,6 +23,8 @@ from .config import Scenario
 from .decode import make_decoder
 from .filters import FilterDesign
 from .pipeline import PIPELINE_HANDLERS, FilterStatus, Pipeline
+from .source import SourcePolicy
+from .validate import ValidatorState, screen
 
 # what the pipeline reads from a log (and the asv-soft wrapper around some of it); everything
 # else is skipped undecoded
@@ -87,7 +89,7 @@ class Gateway:
                  tlog: str | Path | None = None, forward: str | None = None, keep_history: bool = False,
                  truth_profile: Callable[[Any], Any] | None = None, salvage: bool = False,
                  replay_rate: float | None = None, on_event: Callable[[dict], None] | None = None,
-                 gnss_global_source: tuple[int, int] | None = None):
+                 gnss_global_source: tuple[int, int] | None = None, source: str | None = None):
         self.s, self.url = s, url
         self.spec = link.parse_connection(url)
         self.signing = signing
@@ -113,6 +115,8 @@ class Gateway:
         self.error: str | None = None
         self.log_stats: logs.LogStats | None = None
         self.rejects = link.RejectCounter()
+        self.source = SourcePolicy.from_option(source)  # which aircraft we listen to
+        self.validator = ValidatorState()  # the file path's; a socket's receiver has its own
         if record:
             self.start_recording(record)
         if tlog:
@@ -194,7 +198,8 @@ class Gateway:
 
     def _run_socket(self) -> None:
         conn = link.open_mavlink(self.url, signing=self.signing)
-        self._receiver = link.MavlinkReceiver(conn)
+        self._receiver = link.MavlinkReceiver(conn, source=self.source)
+        self.validator = self._receiver.validator
         next_link_record = 0.0
         while not self._stop.is_set():
             with self._rx_lock:
@@ -213,7 +218,6 @@ class Gateway:
         decode = make_decoder(mod, ids)
         it = logs.open_log(str(self.spec.path), salvage=self.salvage, crc_extra=logs.crc_extra_map(mod, ids),
                            msgids=ids)
-        validator = link.ValidatorState()
         inner_mav = mod.MAVLink(None)
         t0_log = t0_wall = None
         batch: list[tuple[float, Any]] = []
@@ -231,7 +235,7 @@ class Gateway:
                     if msg is None:  # a damaged frame inside
                         self.rejects.reject("bad_crc_or_frame")
                         continue
-                reason = link.validate(msg, validator)
+                reason = screen(msg, self.validator, self.source, rec.t_unix_s)
                 if reason:
                     self.rejects.reject(reason)
                     continue
@@ -259,6 +263,7 @@ class Gateway:
         The lock is taken per chunk of messages, so a display's snapshot never waits long.
         """
         self._record_only(batch)
+        self._perimeter_notices()
         self._held.extend(batch)
         if self._pause.is_set():
             if not self.spec.is_file:
@@ -270,6 +275,26 @@ class Gateway:
             with self._lock:
                 for ev in self.pipeline.feed_many(msg for _, msg in held[i:i + CHUNK]):
                     self._publish(ev)
+
+    def _perimeter_notices(self) -> None:
+        """Say what the source policy and the time base did: a lock taken, a foreign source
+        refused, a sender's clock re-based (then samples on the old clock are dropped)."""
+        for level, text in self.source.take_notices():
+            with self._lock:
+                self._notice(level, text)
+        rebased, self.validator.rebased = self.validator.rebased, []
+        for sysid, base in rebased:
+            if self.source.lock is not None and sysid != self.source.lock[0]:
+                continue
+            with self._lock:
+                self._notice("warning", f"system {sysid}'s clock moved to {base:.1f} s on evidence from several "
+                                        "streams (a restarted sender, or a clock jump)")
+                if base < self.pipeline.t_last:
+                    # everything held is on the old clock: process it first, then start afresh
+                    held, self._held = self._held, []
+                    for ev in self.pipeline.feed_many(msg for _, msg in held):
+                        self._publish(ev)
+                    self.pipeline.restart_clock()
 
     def _record_only(self, batch: list[tuple[float, Any]]) -> None:
         for t, msg in batch:
@@ -365,7 +390,7 @@ class Gateway:
 
     def _link_stats(self) -> link.LinkStats | None:
         if self.spec.is_file:
-            return _file_link_stats(self.rejects, self.done)
+            return _file_link_stats(self.rejects, self.done, self.source, self.validator)
         if self._receiver is None:
             return None
         with self._rx_lock:
@@ -392,12 +417,16 @@ class Gateway:
             )
 
 
-def _file_link_stats(rejects: link.RejectCounter, eof: bool) -> link.LinkStats:
+def _file_link_stats(rejects: link.RejectCounter, eof: bool, source: SourcePolicy | None = None,
+                     validator: ValidatorState | None = None) -> link.LinkStats:
     """What a log replay can say about its 'link': counts by type and rejects by reason."""
+    v = validator or ValidatorState()
     return link.LinkStats(rates_hz={}, counts=dict(rejects.accepted_by_type), heartbeat_age_s=None,
                           packets_received=rejects.accepted, packets_lost=0, loss_fraction=0.0, loss_by_source={},
                           accepted=rejects.accepted, rejects=rejects.as_dict(), signing="off", connected=not eof,
-                          reconnects=0, sender_restarts=0, io_errors=0, eof=eof)
+                          reconnects=0, sender_restarts=v.restarts, io_errors=0, eof=eof,
+                          source=source.describe() if source else "-",
+                          other_sources=dict(source.others) if source else {}, clock_rebases=v.restarts + v.jumps)
 
 
 def _ids_for(mod: Any, names: tuple[str, ...]) -> set[int]:

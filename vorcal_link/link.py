@@ -1,21 +1,22 @@
-"""MAVLink link layer: connection strings, connections, signing, validation and the receive loop.
+"""MAVLink link layer: connection strings, connections, signing and the receive loop.
 
-Everything that turns bytes from a socket, serial port or tlog into trusted messages lives here,
-so the pipeline downstream can assume every message it gets is decoded, authentic (when signing
-is on), in range and in time order. Whatever is dropped is counted by reason, never raised.
-No UI or simulator imports: the CLI, the gateway and the simulator all build on this module.
+Bytes from a socket, serial port or tlog become decoded, authenticated (when signing is on)
+messages here; :mod:`vorcal_link.validate` then checks their fields and time, and
+:mod:`vorcal_link.source` which aircraft they come from, so the pipeline downstream can assume
+every message it gets is in range, in time order and from one aircraft. Whatever is dropped is
+counted by reason, never raised. No UI or simulator imports: the CLI, the gateway and the
+simulator all build on this module.
 """
 
 from __future__ import annotations
 
 import errno
 import hashlib
-import math
 import re
 import select
 import socket
 import time
-from collections import Counter, deque
+from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +24,9 @@ from typing import Any
 
 from vorcal_link import asv_sdr, dialect
 from vorcal_link.errors import VorcalError
+from vorcal_link.loss import LossCounter
+from vorcal_link.source import SourcePolicy
+from vorcal_link.validate import REJECT_REASONS, RejectCounter, ValidatorState, screen, validate
 
 __all__ = [
     "REJECT_REASONS",
@@ -32,12 +36,14 @@ __all__ = [
     "MavlinkReceiver",
     "RejectCounter",
     "SigningConfig",
+    "SourcePolicy",
     "ValidatorState",
     "apply_signing",
     "forward",
     "load_signing_key",
     "open_mavlink",
     "parse_connection",
+    "screen",
     "send",
     "validate",
 ]
@@ -359,265 +365,6 @@ def forward(conn: Any, msg_or_frame: Any) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# Rejects and validation
-# --------------------------------------------------------------------------------------------
-
-REJECT_REASONS = (
-    "bad_crc_or_frame",
-    "bad_length",
-    "unsigned",
-    "bad_signature",
-    "replay",
-    "unknown_id",
-    "non_finite",
-    "out_of_range",
-    "time_backwards",
-    "time_jump",
-    "duplicate",
-)
-
-
-class RejectCounter(Counter[str]):
-    """reason -> number of rejected packets, plus what was accepted (total and by type)."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.accepted = 0
-        self.accepted_by_type: Counter[str] = Counter()
-
-    def reject(self, reason: str, n: int = 1) -> None:
-        self[reason] += n
-
-    def accept(self, msg_type: str) -> None:
-        self.accepted += 1
-        self.accepted_by_type[msg_type] += 1
-
-    @property
-    def rejected(self) -> int:
-        return sum(self.values())
-
-    def as_dict(self) -> dict[str, int]:
-        return {k: v for k, v in sorted(self.items()) if v}
-
-
-_TIME_FIELD = {
-    "ATTITUDE": "time_boot_ms",
-    "GLOBAL_POSITION_INT": "time_boot_ms",
-    "ALTITUDE": "time_usec",
-    "SYSTEM_TIME": "time_boot_ms",
-    "VORCAL_LASER_RANGE": "time_usec",
-    "VORCAL_LOS_ANGLES": "time_usec",
-    "VORCAL_VOR_RADIAL": "time_usec",
-    "VORCAL_FILTER_STATUS": "time_usec",
-    "VORCAL_PROFILE_POINT": "time_usec",
-    "GPS_RAW_INT": "time_usec",
-    "GPS_INPUT": "time_usec",
-    "ASV_SDR_RECORD_DATA_VOR": "time_unix_usec",
-}
-_TIME_SCALE = {"time_boot_ms": 1e-3, "time_usec": 1e-6, "time_unix_usec": 1e-6}  # to seconds
-# Fields that split one message type into independent time streams (per filter, per bin).
-_STREAM_FIELDS = {
-    "VORCAL_FILTER_STATUS": ("filter_states",),
-    "VORCAL_PROFILE_POINT": ("filter_states", "bin_index"),
-}
-
-_EPS = 1e-6  # float32 rounding: float32(pi) > math.pi
-_PI = math.pi
-VOR_BAND_KHZ = (108_000, 117_950)
-MAX_LASER_RANGE_M = 100_000.0
-
-
-def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
-
-
-def _within(v: float, lo: float, hi: float) -> bool:
-    return lo - _EPS <= v <= hi + _EPS
-
-
-def _check_attitude(m: Any) -> str | None:
-    if not _finite(m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed):
-        return "non_finite"
-    if not (_within(m.roll, -_PI, _PI) and _within(m.pitch, -_PI, _PI)):
-        return "out_of_range"
-    # Some autopilots report yaw in 0..2pi, others in -pi..pi.
-    return None if _within(m.yaw, -_PI, 2 * _PI) else "out_of_range"
-
-
-def _check_global_position(m: Any) -> str | None:
-    if not (-900_000_000 <= m.lat <= 900_000_000 and -1_800_000_000 <= m.lon <= 1_800_000_000):
-        return "out_of_range"
-    if not -1_000_000 <= m.alt <= 20_000_000:
-        return "out_of_range"
-    return None if (m.hdg <= 35999 or m.hdg == 65535) else "out_of_range"
-
-
-def _check_altitude(m: Any) -> str | None:
-    if not _finite(m.altitude_amsl):
-        return "non_finite"
-    return None if -1000.0 <= m.altitude_amsl <= 20000.0 else "out_of_range"
-
-
-def _check_laser(m: Any) -> str | None:
-    if not _finite(m.range_m, m.strength):
-        return "non_finite"
-    if not 0.0 < m.range_m < MAX_LASER_RANGE_M or not _within(m.strength, 0.0, 1.0):
-        return "out_of_range"
-    return None
-
-
-def _check_los(m: Any) -> str | None:
-    if not _finite(m.azimuth_rad, m.elevation_rad):
-        return "non_finite"
-    if abs(m.azimuth_rad) > 2 * _PI + _EPS or abs(m.elevation_rad) > _PI / 2 + _EPS:
-        return "out_of_range"
-    return None
-
-
-def _check_vor(m: Any) -> str | None:
-    if not _finite(m.radial_deg, m.signal_dbm):
-        return "non_finite"
-    # 360 is accepted: receivers show north as 360; consumers reduce radials modulo 360.
-    if not 0.0 <= m.radial_deg <= 360.0:
-        return "out_of_range"
-    lo, hi = VOR_BAND_KHZ
-    return None if lo <= m.frequency_khz <= hi else "out_of_range"
-
-
-def _check_gnss_position(lat: int, lon: int, alt_mm: int) -> str | None:
-    if not (-900_000_000 <= lat <= 900_000_000 and -1_800_000_000 <= lon <= 1_800_000_000):
-        return "out_of_range"
-    return None if -1_000_000 <= alt_mm <= 20_000_000 else "out_of_range"
-
-
-def _check_gps_raw(m: Any) -> str | None:
-    # without a 2D/3D fix (fix_type < 2) the position fields mean nothing; the pipeline skips it
-    return _check_gnss_position(m.lat, m.lon, m.alt) if m.fix_type >= 2 else None
-
-
-def _check_gps_input(m: Any) -> str | None:
-    if not _finite(m.alt, m.vn, m.ve, m.vd, m.horiz_accuracy, m.vert_accuracy, m.speed_accuracy):
-        return "non_finite"
-    if m.fix_type < 2:
-        return None
-    return _check_gnss_position(m.lat, m.lon, int(m.alt * 1000))
-
-
-def _check_asv_vor(m: Any) -> str | None:
-    """asv-soft's VOR record: the azimuth (deg) as a radial, and its GNSS fix when it has one."""
-    if not _finite(m.azimuth, m.roll, m.pitch, m.yaw):
-        return "non_finite"
-    if not 0.0 <= m.azimuth <= 360.0:
-        return "out_of_range"
-    return _check_gnss_position(m.gnss_lat, m.gnss_lon, m.gnss_alt) if m.gnss_fix_type >= 2 else None
-
-
-_CHECKS: dict[str, Callable[[Any], str | None]] = {
-    "ATTITUDE": _check_attitude,
-    "GLOBAL_POSITION_INT": _check_global_position,
-    "ALTITUDE": _check_altitude,
-    "VORCAL_LASER_RANGE": _check_laser,
-    "VORCAL_LOS_ANGLES": _check_los,
-    "VORCAL_VOR_RADIAL": _check_vor,
-    "GPS_RAW_INT": _check_gps_raw,
-    "GPS_INPUT": _check_gps_input,
-    "ASV_SDR_RECORD_DATA_VOR": _check_asv_vor,
-}
-
-
-def _bad_length(msg: Any) -> bool:
-    """A MAVLink 2 payload of a type we check that no conforming sender of our dialect makes.
-
-    pymavlink silently cuts a payload that is too long and zero-fills one that is too short.
-    Too long (past the last extension field we know) means another definition of the message.
-    Shorter is MAVLink 2's trailing-zero truncation, which strips *every* trailing zero: a
-    short payload that still ends in a zero byte was cut by something else. This is the
-    C library's MAVLINK_CHECK_MESSAGE_LENGTH, for the channels whose types we know.
-    """
-    buf = msg.get_msgbuf()
-    if not buf or buf[0] != 0xFD or len(buf) < 12:
-        return False
-    n, size = buf[1], type(msg).unpacker.size
-    return n > size or (1 < n < size and buf[9 + n] == 0)
-
-
-@dataclass
-class ValidatorState:
-    """Per-stream memory for validate(): last time and payload, and sender-restart detection.
-
-    A sender that reboots restarts its clock near zero; after ``restart_after`` consecutive,
-    increasing timestamps that are all more than ``restart_margin_s`` behind the last accepted
-    one, the stream is re-based instead of being rejected forever. Messages until then count
-    as time_backwards, and so does every packet less than the margin behind: those arrived
-    late (a jittery link), and a run of them must not pass for a reboot.
-
-    A timestamp more than ``max_jump_s`` ahead of the stream's last one is refused as time_jump
-    unless the next message of the stream confirms the new time: one corrupt or forged time
-    field must not drag the pipeline days ahead (it would propagate its filters through every
-    step of the gap, and ignore the genuine messages that follow). After a real gap that long
-    the stream loses its first message only.
-    """
-
-    restart_after: int = 5
-    restart_margin_s: float = 10.0
-    max_jump_s: float = 600.0
-    last: dict[tuple, tuple[int, bytes]] = field(default_factory=dict)
-    backwards: dict[tuple, tuple[int, int]] = field(default_factory=dict)
-    ahead: dict[tuple, int] = field(default_factory=dict)
-    restarts: int = 0
-    jumps: int = 0
-
-
-def validate(msg: Any, state: ValidatorState) -> str | None:
-    """Return a reject reason for msg, or None if the pipeline may use it.
-
-    Ranges are checked for the types the pipeline consumes; time order (per sysid, compid,
-    type) for every type with a time field in _TIME_FIELD. Other types pass unchecked.
-    """
-    mtype = msg.get_type()
-    check = _CHECKS.get(mtype)
-    if check is not None:
-        if _bad_length(msg):
-            return "bad_length"
-        reason = check(msg)
-        if reason is not None:
-            return reason
-    tfield = _TIME_FIELD.get(mtype)
-    if tfield is None:
-        return None
-    t = getattr(msg, tfield)
-    key: tuple = (msg.get_srcSystem(), msg.get_srcComponent(), mtype)
-    extra = _STREAM_FIELDS.get(mtype)
-    if extra:
-        key += tuple(getattr(msg, f) for f in extra)
-    payload = bytes(msg.get_payload() or b"")
-    prev = state.last.get(key)
-    if prev is not None:
-        prev_t, prev_payload = prev
-        if t < prev_t:
-            if (prev_t - t) * _TIME_SCALE[tfield] < state.restart_margin_s:
-                return "time_backwards"  # a late (reordered) packet, not a rebooted sender
-            streak, last_t = state.backwards.get(key, (0, -1))
-            streak = streak + 1 if t > last_t else 1
-            if streak < state.restart_after:
-                state.backwards[key] = (streak, t)
-                return "time_backwards"
-            state.restarts += 1
-        elif t == prev_t and payload == prev_payload:
-            return "duplicate"
-        elif (t - prev_t) * _TIME_SCALE[tfield] > state.max_jump_s:
-            cand = state.ahead.get(key)
-            if cand is None or not cand < t <= cand + state.max_jump_s / _TIME_SCALE[tfield]:
-                state.ahead[key] = t
-                return "time_jump"
-            state.jumps += 1
-    state.backwards.pop(key, None)
-    state.ahead.pop(key, None)
-    state.last[key] = (t, payload)
-    return None
-
-
-# --------------------------------------------------------------------------------------------
 # Receiving
 # --------------------------------------------------------------------------------------------
 
@@ -641,6 +388,9 @@ class LinkStats:
     sender_restarts: int
     io_errors: int
     eof: bool
+    source: str = "-"  # the aircraft locked on (source policy)
+    other_sources: dict[tuple[int, int], int] = field(default_factory=dict)  # aircraft messages refused, by source
+    clock_rebases: int = 0  # confirmed time-base moves (restarts and jumps) of any sender
 
 
 def _classify_bad_data(msg: Any, signing: Any) -> str:
@@ -680,6 +430,7 @@ class MavlinkReceiver:
         reconnect_interval_s: float = 1.0,
         max_batch: int = 20000,
         clock: Callable[[], float] = time.time,
+        source: SourcePolicy | None = None,
     ) -> None:
         dialect.load()
         from pymavlink import mavutil
@@ -693,6 +444,7 @@ class MavlinkReceiver:
         self.clock = clock
         self.rejects = RejectCounter()
         self.validator = ValidatorState()
+        self.source = SourcePolicy() if source is None else source
         self.reconnects = 0
         self.io_errors = 0
         self.eof = False
@@ -706,9 +458,7 @@ class MavlinkReceiver:
         self._times: dict[str, deque[float]] = {}
         self._first_seen: dict[str, float] = {}
         self._last_heartbeat: float | None = None
-        self._last_seq: dict[tuple[int, int], int] = {}
-        self._seq_received: Counter[tuple[int, int]] = Counter()
-        self._seq_lost: Counter[tuple[int, int]] = Counter()
+        self.loss = LossCounter()
         self._inner_mav = dialect.load().MAVLink(None)  # decodes asv-soft wrapped frames
 
     # -- public ---------------------------------------------------------------------------
@@ -736,12 +486,8 @@ class MavlinkReceiver:
             # At least 1 s, so the first few messages do not read as a huge rate.
             span = min(self.rate_window_s, max(now - self._first_seen[mtype], 1.0))
             rates[mtype] = len(times) / span if times else 0.0
-        received = sum(self._seq_received.values())
-        lost = sum(self._seq_lost.values())
-        by_source = {
-            src: self._seq_lost[src] / (self._seq_lost[src] + n)
-            for src, n in self._seq_received.items()
-        }
+        received, lost = self.loss.received(), self.loss.lost()
+        by_source = self.loss.by_source()
         return LinkStats(
             rates_hz=rates,
             counts=dict(self.rejects.accepted_by_type),
@@ -758,6 +504,9 @@ class MavlinkReceiver:
             sender_restarts=self.validator.restarts,
             io_errors=self.io_errors,
             eof=self.eof,
+            source=self.source.describe(),
+            other_sources=dict(self.source.others),
+            clock_rebases=self.validator.restarts + self.validator.jumps,
         )
 
     @property
@@ -952,7 +701,8 @@ class MavlinkReceiver:
         if mtype.startswith("UNKNOWN_"):
             self.rejects.reject("unknown_id")
             return
-        self._track_seq(m)  # the outer frame's sequence, for a wrapped one
+        # the outer frame's sequence, for a wrapped one
+        self.loss.add((m.get_srcSystem(), m.get_srcComponent()), m.get_seq(), bytes(m.get_msgbuf()))
         if mtype == asv_sdr.WRAPPER and m.message_type == asv_sdr.WRAP_MESSAGE_TYPE:
             inner = asv_sdr.unwrap(m, self._inner_mav)
             if inner is None:
@@ -961,7 +711,7 @@ class MavlinkReceiver:
             m, mtype = inner, inner.get_type()
         if self.check_fields:
             try:
-                reason = validate(m, self.validator)
+                reason = screen(m, self.validator, self.source, t)
             except Exception:
                 reason = "bad_crc_or_frame"
             if reason is not None:
@@ -969,8 +719,9 @@ class MavlinkReceiver:
                 return
         self.rejects.accept(mtype)
         self._count_rate(mtype, t)
-        if mtype == "HEARTBEAT":
-            self._last_heartbeat = t
+        lock = self.source.lock
+        if mtype == "HEARTBEAT" and (lock is None or m.get_srcSystem() == lock[0]):
+            self._last_heartbeat = t  # the aircraft's heartbeat; a ground station's says nothing of it
         if not self._is_file:
             try:
                 self.conn.post_message(m)  # keep mavutil's own per-system state current
@@ -978,26 +729,6 @@ class MavlinkReceiver:
                 pass
         if self.types is None or mtype in self.types:
             out.append((t, m))
-
-    def _track_seq(self, m: Any) -> None:
-        """Count sequence gaps as losses. A packet up to half the sequence space behind the
-        newest one arrived late (reordered): it fills a gap counted before, it is no loss of
-        255 packets; seq == last is a duplicated frame."""
-        src = (m.get_srcSystem(), m.get_srcComponent())
-        seq = m.get_seq()
-        last = self._last_seq.get(src)
-        self._seq_received[src] += 1
-        if last is None:
-            self._last_seq[src] = seq
-            return
-        ahead = (seq - last) % 256
-        if ahead == 0:
-            return
-        if ahead < 128:
-            self._seq_lost[src] += ahead - 1
-            self._last_seq[src] = seq
-        elif self._seq_lost[src] > 0:
-            self._seq_lost[src] -= 1
 
     def _count_rate(self, mtype: str, t: float) -> None:
         times = self._times.get(mtype)
