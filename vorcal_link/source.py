@@ -55,9 +55,12 @@ class SourcePolicy:
             return cls()
         return cls(lock=parse_source(text), locked_by_user=True)
 
-    def admit(self, sysid: int, compid: int) -> bool:
-        """True if an aircraft message from (sysid, compid) may reach the pipeline."""
+    def admit(self, sysid: int, compid: int, can_lock: bool = True) -> bool:
+        """True if an aircraft message from (sysid, compid) may reach the pipeline. Before the
+        lock is taken, a message that cannot take it passes."""
         if self.lock is None:
+            if not can_lock:
+                return True
             self.lock = (sysid, None)
             self.locked_now = True
             return True
@@ -94,6 +97,7 @@ class SourcePolicy:
         for s, c in self.new_others:
             who = "more systems" if (s, c) == (0, 0) else f"system {s}:{c}"
             out.append(("warning", f"aircraft messages from {who} ignored: locked on system {self.describe()} "
-                                   "(a second aircraft, or someone injecting; sign the link to be sure)"))
+                                   "(a second aircraft, a ground station's clock, or someone injecting; "
+                                   "sign the link to be sure)"))
         self.new_others.clear()
         return out

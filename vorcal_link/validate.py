@@ -176,7 +176,9 @@ class Rule:
     (None: no time order); ``stream_fields`` split the type into independent time streams
     (per filter, per bin); ``aircraft`` says it carries the aircraft's data, so the source
     policy applies; ``boot_clock`` says the timestamp is on the sender's boot clock, shared by
-    its other streams (False for a UNIX-time stamp: then only its own stream orders it).
+    its other streams (False for a UNIX-time stamp: then only its own stream orders it);
+    ``locks``: an aircraft message that can take the first-heard lock (SYSTEM_TIME cannot: a
+    ground station sends it too, and only the aircraft's may map UNIX time).
     """
 
     check: Callable[[Any], str | None] | None = None
@@ -184,6 +186,7 @@ class Rule:
     stream_fields: tuple[str, ...] = ()
     aircraft: bool = False
     boot_clock: bool = True
+    locks: bool = True
 
 
 RULES: dict[str, Rule] = {
@@ -198,7 +201,7 @@ RULES: dict[str, Rule] = {
     "GPS_RAW_INT": Rule(_check_gps_raw, "time_usec", aircraft=True, boot_clock=False),
     "GPS_INPUT": Rule(_check_gps_input, "time_usec", aircraft=True, boot_clock=False),
     "ASV_SDR_RECORD_DATA_VOR": Rule(_check_asv_vor, "time_unix_usec", aircraft=True, boot_clock=False),
-    "SYSTEM_TIME": Rule(time_field="time_boot_ms"),
+    "SYSTEM_TIME": Rule(time_field="time_boot_ms", aircraft=True, locks=False),
     "VORCAL_FILTER_STATUS": Rule(time_field="time_usec", stream_fields=("filter_states",)),
     "VORCAL_PROFILE_POINT": Rule(time_field="time_usec", stream_fields=("filter_states", "bin_index")),
 }
@@ -372,7 +375,8 @@ def screen(msg: Any, state: ValidatorState, source: SourcePolicy | None, rx_t: f
         reason = rule.check(msg)
         if reason is not None:
             return reason
-    if source is not None and rule.aircraft and not source.admit(msg.get_srcSystem(), msg.get_srcComponent()):
+    if source is not None and rule.aircraft and not source.admit(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                                 rule.locks):
         return "other_source"
     if rule.time_field is None:
         return None
