@@ -116,6 +116,8 @@ class Gateway:
         self.log_stats: logs.LogStats | None = None
         self.rejects = link.RejectCounter()
         self.source = SourcePolicy.from_option(source)  # which aircraft we listen to
+        if gnss_global_source is not None:
+            self.source.also = frozenset({tuple(gnss_global_source)})
         self.validator = ValidatorState()  # the file path's; a socket's receiver has its own
         if record:
             self.start_recording(record)

@@ -45,6 +45,7 @@ class SourcePolicy:
 
     lock: tuple[int, int | None] | None = None
     locked_by_user: bool = False
+    also: frozenset[tuple[int, int]] = frozenset()  # sources the user named besides (a GNSS receiver)
     others: OrderedDict[tuple[int, int], int] = field(default_factory=OrderedDict)
     new_others: list[tuple[int, int]] = field(default_factory=list)
     locked_now: bool = False  # set when the first-heard lock was taken; the caller clears it
@@ -65,7 +66,7 @@ class SourcePolicy:
             self.locked_now = True
             return True
         want_sys, want_comp = self.lock
-        if sysid == want_sys and (want_comp is None or compid == want_comp):
+        if sysid == want_sys and (want_comp is None or compid == want_comp) or (sysid, compid) in self.also:
             return True
         key = (sysid, compid)
         if key not in self.others and len(self.others) >= MAX_SOURCES:
