@@ -110,6 +110,45 @@ def test_demo_without_a_terminal_suggests_headless_and_starts_nothing(tmp_path: 
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.skipif(sys.platform == "win32", reason="needs a pseudo-terminal")
+def test_demo_in_a_terminal_runs_the_dashboard_and_q_quits(tmp_path: Path) -> None:
+    """The terminal check does not refuse a real terminal: in a pseudo-terminal the dashboard
+    draws, and q ends the demo and its simulator with exit code 0."""
+    import os
+    import pty
+    import select
+
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: the real command, its stdin and stdout the terminal
+        os.chdir(tmp_path)
+        os.execv(sys.executable, [sys.executable, "-m", "vorcal_link.cli", "demo", "--rate", "max",
+                                  "--out", str(tmp_path / "out")])
+    screen = b""
+    status = None
+    sent = False
+    deadline = time.monotonic() + 120  # bounds a failure only
+    try:
+        while time.monotonic() < deadline and status is None:
+            if select.select([fd], [], [], 0.2)[0]:
+                try:
+                    screen += os.read(fd, 65536)
+                except OSError:  # the child closed the terminal
+                    pass
+            if not sent and b"profile" in screen and b"sortie" in screen:  # the dashboard is up
+                os.write(fd, b"q")
+                sent = True
+            done, st = os.waitpid(pid, os.WNOHANG)
+            if done:
+                status = os.waitstatus_to_exitcode(st)
+    finally:
+        if status is None:
+            os.kill(pid, 9)
+            os.waitpid(pid, 0)
+        os.close(fd)
+    assert sent and status == 0, screen[-2000:]
+    assert b"needs a terminal" not in screen
+
+
 # ------------------------------------------------------------------------------ the dashboard
 
 pytest.importorskip("textual_plotext")
