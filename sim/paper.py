@@ -64,6 +64,8 @@ PAPER: dict[str, Any] = {
     "outage_factor_low": 2.0,  # ... error two to three times as large
     "outage_factor_high": 3.0,
     "overall_accuracy_deg": 0.1,  # §7: about 0.1 deg
+    # (c) "the inclusion of the bias in the Kalman filter did not improve the calibration error
+    # significantly": no number given; the rule below reads "significantly" as more than 10 %
 }
 
 # How a comparison becomes a verdict: "agrees" inside the first bound, "partly" inside the second.
@@ -78,6 +80,8 @@ RULES: dict[str, float] = {
     "shape_sampling_sigmas": 3.0,
     "transition_agrees": 0.2,  # "satisfactory": true sigma within 20 % of the time-varying filter
     "transition_partly": 0.5,
+    "bias_state_agrees_pct": 10.0,  # "did not improve significantly": sigma_cal at most 10 % lower
+    "bias_state_partly_pct": 25.0,
 }
 
 NOISE_KEYS = frozenset({
@@ -545,6 +549,41 @@ def bias_study(bench: Bench) -> dict[str, Any]:
             "t": traj.t, "post_ratio": resp["post"] / np.degrees(b), "measured": resp["measured"]}
 
 
+def bias_state_study(bench: Bench) -> dict[str, Any]:
+    """(c) "Including the azimuth bias in the filter": the truth's resolver azimuth bias is a
+    random constant of one resolver sigma. The 20-state filter that does not model it (its
+    states only, nothing added for it) against the 21-state filter that estimates it: the true
+    sigma_cal of each (covariance analysis), and the part the bias alone causes, which is the
+    calibration bias a bias of exactly one sigma gives (the error is linear in it; fixed-gain
+    error budget), as a mean over the second circuit."""
+    s0 = bench.s
+    s = s0.replace(**{"sensors.azimuth_bias_state": "constant",
+                      "sensors.azimuth_bias_state_sigma_rad": s0.sensors.azimuth_sigma_rad})
+    traj = bench.traj
+    b_deg = np.degrees(s0.sensors.azimuth_sigma_rad)
+    progress = analysis.bearing_progress(s, traj) / 360.0
+    out: dict[str, Any] = {"bias_mrad": 1e3 * s0.sensors.azimuth_sigma_rad}
+    truth = full_series(s, traj, s.truth.model)
+    i = model.state_space(s).idx["b_az"]
+    P0_bias = np.zeros_like(truth.P0)
+    P0_bias[i, i] = truth.P0[i, i]
+    for key, d in (("ignored", FilterDesign("20", model.STATES, treatment="drop", optional=())),
+                   ("estimated", FilterDesign("21", model.STATES))):
+        filt = filter_series(s, traj, d)
+        r = covariance_result(s, traj, d, truth, filt, bench.measured)
+        part = analysis.true_covariance(truth, filt, state_selection(s, d), r.claimed.gains, bench.measured,
+                                        P0_truth=P0_bias, Qd_truth=np.zeros_like(truth.Qd),
+                                        R_truth=np.zeros_like(truth.R[0]))
+        bearing, rho = geometry_of(s, traj)
+        part_deg = analysis.cal_sigma_deg(part.post[:, :2, :2], bearing, rho)
+        sel = bench.measured & (progress > 1.0) & (progress <= 2.0 + 1e-9)
+        out[key] = {**sigmas(s, traj, r), "states": len(d.states(model.state_space(s))),
+                    "bias_part_ratio": float(part_deg[sel].mean() / b_deg)}
+    for c in ("1.5", "2"):
+        out[f"improvement_pct_{c}"] = 100 * (1 - out["estimated"][f"post_{c}"] / out["ignored"][f"post_{c}"])
+    return out
+
+
 def transition_study(bench: Bench) -> dict[str, Any]:
     """(f) One transition matrix built at zero velocity, against the time-varying one; true
     sigma (the truth stays time-varying). To find what a constant matrix loses, the filter's A
@@ -684,6 +723,8 @@ def task_bias(bench: Bench, st: Settings) -> Result:
     det["mc_mean_ratio_se"] = float(per_run.std(ddof=1) / np.sqrt(mc.runs))
     det["mc_runs"] = mc.runs
     det["mc_consistent"] = bool(abs(det["mc_mean_ratio"] - det["mean_ratio"]) <= 3 * det["mc_mean_ratio_se"])
+    if st.mode == "full":  # four covariance analyses of a 21-state model: the full report only
+        det["state"] = bias_state_study(bench)
     arrays = {"t": det.pop("t"), "post_ratio": det.pop("post_ratio"), "measured": det.pop("measured"),
               "mc_t": mc.t, "mc_ratio": mc.mean_post_deg / b_deg}
     return {"bias": det}, {"bias": arrays}
@@ -930,6 +971,15 @@ def _claims(n: dict[str, Any]) -> list[dict[str, Any]]:
                 "ours": {"mean_ratio": b["mean_ratio"], "min_ratio": b["min_ratio"], "max_ratio": b["max_ratio"],
                          "mc_mean_ratio": b["mc_mean_ratio"]},
                 "verdict": ratio_verdict(b["mean_ratio"], PAPER["azimuth_bias_ratio"])})
+    bs = b.get("state")
+    out += [] if bs is None else [{"id": "bias_state", "title": "azimuth bias in the filter",
+                "paper": {"agrees_pct": RULES["bias_state_agrees_pct"]},
+                "ours": {"improvement_1.5": bs["improvement_pct_1.5"], "improvement_2": bs["improvement_pct_2"],
+                         "ignored_2": bs["ignored"]["post_2"], "estimated_2": bs["estimated"]["post_2"],
+                         "part_ignored": bs["ignored"]["bias_part_ratio"],
+                         "part_estimated": bs["estimated"]["bias_part_ratio"]},
+                "verdict": threshold_verdict(bs["improvement_pct_2"], RULES["bias_state_agrees_pct"],
+                                             RULES["bias_state_partly_pct"])}]
     o = n["outage"]
     out.append({"id": "outage", "title": "measurement outage",
                 "paper": {k: PAPER[k] for k in ("outage_factor_low", "outage_factor_high")},

@@ -95,6 +95,12 @@ CLAIM_TEXT = {
     "bias": ("(c) an unmodelled azimuth bias gives a calibration bias of about {p[azimuth_bias_ratio]:g} × the bias",
              "{o[mean_ratio]:.2f} × (mean over the second circuit; {o[min_ratio]:.2f} to {o[max_ratio]:.2f} "
              "along it); Monte Carlo {o[mc_mean_ratio]:.2f} ×"),
+    "bias_state": ("(c) including the azimuth bias in the filter does not improve the calibration error "
+                   "significantly (read: by more than {p[agrees_pct]:g} %)",
+                   "a 21st state (random constant, σ = one resolver σ, in the truth too): true σ_cal "
+                   "{o[estimated_2]:.3f}° against {o[ignored_2]:.3f}° unmodelled at 2 circ. "
+                   "(−{o[improvement_2]:.1f} %; −{o[improvement_1.5]:.1f} % at 1.5); the bias's own part "
+                   "{o[part_estimated]:.2f} × the bias against {o[part_ignored]:.2f} ×"),
     "outage": ("(e) a quarter-circle outage makes σ_cal {p[outage_factor_low]:g}–{p[outage_factor_high]:g} × "
                "larger; accuracy is quickly regained",
                "×{o[worst_factor]:.2f} at worst during the blank; back within {o[recovered_pct]:g} % after "
