@@ -974,7 +974,7 @@ def _claims(n: dict[str, Any]) -> list[dict[str, Any]]:
     bs = b.get("state")
     out += [] if bs is None else [{"id": "bias_state", "title": "azimuth bias in the filter",
                 "paper": {"agrees_pct": RULES["bias_state_agrees_pct"]},
-                "ours": {"improvement_1.5": bs["improvement_pct_1.5"], "improvement_2": bs["improvement_pct_2"],
+                "ours": {"change_1.5": -bs["improvement_pct_1.5"], "change_2": -bs["improvement_pct_2"],
                          "ignored_2": bs["ignored"]["post_2"], "estimated_2": bs["estimated"]["post_2"],
                          "part_ignored": bs["ignored"]["bias_part_ratio"],
                          "part_estimated": bs["estimated"]["bias_part_ratio"]},

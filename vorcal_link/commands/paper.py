@@ -99,7 +99,7 @@ CLAIM_TEXT = {
                    "significantly (read: by more than {p[agrees_pct]:g} %)",
                    "a 21st state (random constant, σ = one resolver σ, in the truth too): true σ_cal "
                    "{o[estimated_2]:.3f}° against {o[ignored_2]:.3f}° unmodelled at 2 circ. "
-                   "(−{o[improvement_2]:.1f} %; −{o[improvement_1.5]:.1f} % at 1.5); the bias's own part "
+                   "({o[change_2]:+.1f} %; {o[change_1.5]:+.1f} % at 1.5); the bias's own part "
                    "{o[part_estimated]:.2f} × the bias against {o[part_ignored]:.2f} ×"),
     "outage": ("(e) a quarter-circle outage makes σ_cal {p[outage_factor_low]:g}–{p[outage_factor_high]:g} × "
                "larger; accuracy is quickly regained",
