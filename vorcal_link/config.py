@@ -410,6 +410,17 @@ def _deepcopy(scenario: Scenario) -> Scenario:
     return copy.deepcopy(scenario)
 
 
+MAX_SORTIE_S = 6 * 3600.0
+"""Longest sortie the simulator, the covariance analysis and the Monte Carlo accept: they hold
+the sortie in memory (about 300 MB for six hours); a longer one is refused up front."""
+MAX_RADIUS_M = 400_000.0  # beyond any VOR's service volume (about 130 NM at altitude)
+
+
+def sortie_duration_s(s: Scenario) -> float:
+    """Flying time of the orbit: circuits x circumference / speed."""
+    return s.orbit.circuits * 2 * math.pi * s.orbit.radius_m / s.orbit.speed_mps
+
+
 def validate(s: Scenario) -> None:
     """Raise :class:`ConfigError` for the first value that makes no physical sense."""
     for section_field in dataclasses.fields(s):
@@ -448,6 +459,13 @@ def validate(s: Scenario) -> None:
         raise ConfigError("faults.gnss_jam_s: expected [start, end, ...] pairs with end >= start")
     if s.orbit.altitude_m < 0:
         raise ConfigError(f"orbit.altitude_m: must not be negative, got {s.orbit.altitude_m}")
+    if s.orbit.radius_m > MAX_RADIUS_M:
+        raise ConfigError(f"orbit.radius_m: at most {MAX_RADIUS_M:.0f} m (a VOR's service volume), "
+                          f"got {s.orbit.radius_m:g}")
+    if sortie_duration_s(s) > MAX_SORTIE_S:
+        raise ConfigError(f"orbit: {s.orbit.circuits:g} circuits of {s.orbit.radius_m:g} m at "
+                          f"{s.orbit.speed_mps:g} m/s last {sortie_duration_s(s) / 3600:.1f} h; at most "
+                          f"{MAX_SORTIE_S / 3600:.0f} h is simulated or analysed (fewer circuits)")
     if len(s.station.harmonics_deg) != len(s.station.harmonic_phases_deg):
         raise ConfigError("station.harmonic_phases_deg: needs one phase per harmonic")
     for name, spec in s.filters.items():
@@ -532,6 +550,8 @@ def load(path: str | Path | None = None, overrides: dict[str, Any] | None = None
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{name}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(f"{name}: nested too deeply to be a scenario") from None
     scenario = from_dict(data)
     return apply_overrides(scenario, overrides or {})
 

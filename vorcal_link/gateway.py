@@ -21,6 +21,7 @@ import numpy as np
 from . import asv_sdr, calibration, dialect, link, logs
 from .config import Scenario
 from .decode import make_decoder
+from .errors import VorcalError
 from .filters import FilterDesign
 from .pipeline import PIPELINE_HANDLERS, FilterStatus, Pipeline
 from .source import SourcePolicy
@@ -30,6 +31,7 @@ from .validate import ValidatorState, screen
 # else is skipped undecoded
 PIPELINE_INPUTS = (*PIPELINE_HANDLERS, asv_sdr.WRAPPER)
 CHUNK = 200  # messages processed per hold of the lock
+STALE_HEARTBEAT_S = 5.0  # the aircraft sends one a second: five missed is a notice
 STATUS_SCHEMA = {"type": "object", "properties": {
     "t": {"type": "number"}, "filter": {"type": "string"}, "sigma_cal_deg": {"type": "number"},
     "sigma_north_m": {"type": "number"}, "sigma_east_m": {"type": "number"}, "nis": {"type": "number"},
@@ -112,6 +114,7 @@ class Gateway:
         self._rx_lock = threading.Lock()  # the receiver's counters are read from other threads
         self._track: deque[tuple[float, float]] = deque(maxlen=2000)
         self.done = False
+        self._last_rx = time.monotonic()  # when the last accepted message arrived (live links)
         self.error: str | None = None
         self.log_stats: logs.LogStats | None = None
         self.rejects = link.RejectCounter()
@@ -122,7 +125,11 @@ class Gateway:
         if record:
             self.start_recording(record)
         if tlog:
-            self._tlog = logs.TlogWriter(tlog)
+            try:
+                self._tlog = logs.TlogWriter(tlog)
+            except OSError as exc:
+                self.close()
+                raise VorcalError(f"--tlog {tlog}: cannot write ({exc.strerror})") from None
 
     # ------------------------------------------------------------------ control
 
@@ -148,7 +155,10 @@ class Gateway:
     def start_recording(self, path: str | Path) -> None:
         with self._lock:
             if self._recorder is None:
-                self._recorder = logs.McapRecorder(path, metadata={"scenario_station": self.s.station.ident})
+                try:
+                    self._recorder = logs.McapRecorder(path, metadata={"scenario_station": self.s.station.ident})
+                except OSError as exc:
+                    raise VorcalError(f"--record {path}: cannot write ({exc.strerror})") from None
                 self._notice("info", f"recording started: {Path(path).name}")
 
     def stop_recording(self) -> None:
@@ -203,9 +213,20 @@ class Gateway:
         self._receiver = link.MavlinkReceiver(conn, source=self.source)
         self.validator = self._receiver.validator
         next_link_record = 0.0
+        stale = False
         while not self._stop.is_set():
             with self._rx_lock:
                 batch = self._receiver.poll(0.1)
+                hb = self._receiver.last_heartbeat
+                age = None if hb is None else self._receiver.clock() - hb
+            if batch:
+                self._last_rx = time.monotonic()
+            if age is not None and (age > STALE_HEARTBEAT_S) != stale:
+                stale = not stale
+                with self._lock:
+                    self._notice("warning" if stale else "info",
+                                 f"no heartbeat from the aircraft for {age:.0f} s (link lost or sender stopped)"
+                                 if stale else "aircraft heartbeat back")
             if batch or (self._held and not self._pause.is_set()):
                 self._handle(batch)
             if self._recorder is not None and time.monotonic() >= next_link_record:
@@ -377,6 +398,10 @@ class Gateway:
         self._notices.append(ev)
         if self.on_event is not None:
             self.on_event(ev)
+
+    def silent_s(self) -> float:
+        """Seconds since the source last delivered an accepted message."""
+        return time.monotonic() - self._last_rx
 
     def wait_idle(self, interval: float = 0.25, polls: int = 3) -> None:
         """Block until ``polls`` snapshots in a row, ``interval`` apart, show no new message:

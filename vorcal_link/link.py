@@ -154,6 +154,10 @@ def parse_connection(url: str) -> ConnectionSpec:
         if _looks_like_serial(device):
             return ConnectionSpec(kind="serial", path=device, baud=_parse_baud(baud_text, url))
         if baud_text.isdigit():
+            kind, sep3, _ = device.partition(":")
+            if sep3 and re.fullmatch(r"[A-Za-z]+", kind):  # udpot:HOST:PORT, a misspelt kind
+                raise LinkError(f"unknown connection kind {kind!r} in {url!r} "
+                                "(udpin, udpout, udp, tcp, tcpin)")
             raise LinkError(
                 f"unrecognised connection string {url!r}: for UDP write udpin:{device}:{baud_text}"
             )
@@ -198,17 +202,21 @@ def load_signing_key(path: str | Path) -> bytes:
     passphrase without spaces). Surrounding whitespace and the trailing newline are ignored.
     """
     p = Path(path)
+    # the name is never echoed: a key or passphrase given where the file path belongs would be
     try:
         text = p.read_text(encoding="utf-8").strip()
+    except FileNotFoundError:
+        raise LinkError("--signing-key: no such file (give the path of a key file, not the key)") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise LinkError(
-            f"cannot read signing key file {p.name!r}: {exc.__class__.__name__}"
-        ) from None
+        raise LinkError(f"--signing-key: cannot read the key file ({exc.__class__.__name__})") from None
     if not text:
-        raise LinkError(f"signing key file {p.name!r} is empty")
+        raise LinkError("--signing-key: the key file is empty")
     hex_text = text[2:] if text[:2].lower() == "0x" else text
     if re.fullmatch(r"[0-9a-fA-F]{64}", hex_text):
         return bytes.fromhex(hex_text)
+    if re.fullmatch(r"[0-9a-fA-F]{56,72}", hex_text):
+        # almost a raw key: a digit lost or added in copying, not a passphrase
+        raise LinkError(f"--signing-key: the key file holds {len(hex_text)} hex digits; a raw key has 64")
     return hashlib.sha256(text.encode("utf-8")).digest()
 
 
@@ -312,6 +320,8 @@ def open_mavlink(
         "source_component": source_component,
         "dialect": dialect.DIALECT_NAME,
     }
+    if spec.kind == "udpin":
+        _check_udp_port_free(spec)
     try:
         if spec.kind in ("udpin", "udpout", "tcpin"):
             conn = mavutil.mavlink_connection(f"{spec.kind}:{spec.host}:{spec.port}", **common)
@@ -348,6 +358,21 @@ def open_mavlink(
     if signing is not None:
         apply_signing(conn, signing)
     return conn
+
+
+def _check_udp_port_free(spec: ConnectionSpec) -> None:
+    """pymavlink binds udpin with SO_REUSEADDR, so a second listener on a taken port starts
+    and hears nothing (or half). Binding once without it finds out."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind((spec.host, spec.port))
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            raise LinkError(f"UDP port {spec.port} is in use (another vorcal live, MAVProxy, a ground "
+                            "station?); pick another port or stop the other listener") from None
+        raise LinkError(f"cannot open {spec.url!r}: {exc.strerror}") from None
+    finally:
+        probe.close()
 
 
 def send(conn: Any, msg: Any) -> bytes:
@@ -508,6 +533,11 @@ class MavlinkReceiver:
             other_sources=dict(self.source.others),
             clock_rebases=self.validator.restarts + self.validator.jumps,
         )
+
+    @property
+    def last_heartbeat(self) -> float | None:
+        """Receive time of the aircraft's last HEARTBEAT (None before the first)."""
+        return self._last_heartbeat
 
     @property
     def connected(self) -> bool:

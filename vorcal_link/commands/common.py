@@ -33,10 +33,27 @@ def designs_from(args: argparse.Namespace, s: Scenario) -> list:
     return parse_filters(args.filters, s)
 
 
-def out_dir(path: str | None, default: str) -> Path:
+def out_dir(path: str | None, default: str, *, protect: tuple[str, ...] = (), force: bool = False) -> Path:
+    """The output directory, made if missing. One-line errors (exit 2) for a path that is a
+    file or cannot be made; without ``force``, a directory already holding any of the
+    ``protect`` files (a report a user may have edited) is refused rather than overwritten."""
+    from ..errors import UsageError
+
     p = Path(path or default)
-    p.mkdir(parents=True, exist_ok=True)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"--out {p}: exists and is not a directory")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {p}: cannot create the directory ({exc.strerror})") from None
+    clash = [name for name in protect if (p / name).exists()]
+    if clash and not force:
+        raise UsageError(f"--out {p}: already holds {', '.join(clash)}; use --force to overwrite, or another --out")
     return p
+
+
+def add_force_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--force", action="store_true", help="overwrite the files of an earlier report in --out")
 
 
 def status(msg: str) -> None:
@@ -69,6 +86,13 @@ def add_source_options(p: argparse.ArgumentParser, what: str = "") -> None:
     add_filter_option(p)
     p.add_argument("--record", metavar="FILE.mcap", help="record everything to MCAP (flushed twice a second)")
     add_gnss_option(p)
+    add_aircraft_option(p)
+
+
+def add_aircraft_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--source", metavar="SYS[:COMP]",
+                   help="the aircraft's MAVLink system (and component) id; default: the first heard. Aircraft "
+                        "messages from anyone else are refused, counted and reported")
 
 
 def add_gnss_option(p: argparse.ArgumentParser) -> None:

@@ -9,7 +9,7 @@ import threading
 import time
 
 from .. import report
-from ..gateway import Gateway
+from ..gateway import STALE_HEARTBEAT_S, Gateway
 from . import common
 
 HELP = "run the gateway on a MAVLink link: filters, live VOR error profile, recording, forwarding"
@@ -24,6 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--status-every", type=float, default=5.0, metavar="S",
                    help="seconds between status lines on stderr (default 5; 0 = none)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds of wall time")
+    p.add_argument("--idle-exit", type=float, metavar="N",
+                   help="exit when the source has sent nothing for N seconds (a sortie that ended)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,10 +39,11 @@ def run(args: argparse.Namespace) -> int:
             out.flush()
 
     gw = Gateway(s, args.connect, designs=common.designs_from(args, s), signing=common.signing_from(args),
-                 gnss_global_source=common.gnss_source_from(args),
+                 gnss_global_source=common.gnss_source_from(args), source=args.source,
                  record=args.record, tlog=args.tlog, forward=args.forward, on_event=emit if args.json else None)
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    # SIGHUP (a closed terminal, a dropped ssh session) closes the recordings as SIGTERM does
+    for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", signal.SIGTERM)):
         signal.signal(sig, lambda *_: stop.set())
     thread = gw.start()
     t0 = time.monotonic()
@@ -50,6 +53,9 @@ def run(args: argparse.Namespace) -> int:
             thread.join(0.2)
             now = time.monotonic()
             if args.duration and now - t0 >= args.duration:
+                break
+            if args.idle_exit and gw.silent_s() >= args.idle_exit:
+                common.status(f"the source has been silent for {args.idle_exit:g} s: exiting (--idle-exit)")
                 break
             if now >= next_status:
                 common.status(status_line(gw))
@@ -74,7 +80,12 @@ def status_line(gw: Gateway) -> str:
         parts.append(f"[{name}] bins={filled} sigma={sig} gated={0 if st is None else st.gated}")
     if snap.link is not None:
         rej = sum(snap.link.rejects.values())
-        parts.append(f"loss={snap.link.loss_fraction:.1%} rejects={rej}")
+        parts.append(f"loss={snap.link.loss_fraction:.1%} rejects={rej} src={snap.link.source}")
+        if snap.link.other_sources:  # someone else sends aircraft messages: say who, every time
+            others = ",".join(f"{s}:{c}({n})" for (s, c), n in snap.link.other_sources.items())
+            parts.append(f"OTHER-SOURCES={others}")
+        if snap.link.heartbeat_age_s is not None and snap.link.heartbeat_age_s > STALE_HEARTBEAT_S:
+            parts.append(f"HEARTBEAT-STALE={snap.link.heartbeat_age_s:.0f}s")
     if snap.gnss:
         parts.append(f"gnss={snap.gnss['state'].upper() if snap.gnss['state'] == 'excluded' else snap.gnss['state']}")
     if snap.laser_target and snap.laser_target != "VOR station":

@@ -14,6 +14,7 @@ from ..logs import DamagedLogError, LogError
 from ..process import summarise, write_report
 from . import common
 
+REPORT_FILES = ("summary.md", "report.json")
 HELP = "post-process a .tlog or .mcap sortie into a calibration report"
 
 
@@ -22,7 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     common.add_scenario_options(p)
     common.add_filter_option(p)
     common.add_gnss_option(p)
+    common.add_aircraft_option(p)
     p.add_argument("--out", metavar="DIR", help="report directory (default: <log name>-report)")
+    common.add_force_option(p)
     p.add_argument("--salvage", action="store_true", help="recover every complete record of a damaged log")
     p.add_argument("--truth", action="store_true",
                    help="simulated sorties: score the profile against the scenario's station error profile")
@@ -86,8 +89,10 @@ def run(args: argparse.Namespace) -> int:
             return station_error_deg(bearing, s)
 
     gw = Gateway(s, args.log, designs=common.designs_from(args, s), keep_history=True, salvage=args.salvage,
-                 gnss_global_source=common.gnss_source_from(args),
+                 gnss_global_source=common.gnss_source_from(args), source=args.source,
                  truth_profile=truth)
+    out = common.out_dir(args.out, str(args.log).rsplit(".", 1)[0] + "-report", protect=REPORT_FILES,
+                         force=args.force)  # checked before the work, not after
     common.status(f"processing {args.log} ...")
     try:
         gw.run()
@@ -96,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
     stats = gw.log_stats
     if stats is not None and (stats.skipped_bytes or stats.truncated):
         common.status(f"salvaged: skipped {stats.skipped_bytes} bytes, {stats.resyncs} resyncs")
-    out = common.out_dir(args.out, str(args.log).rsplit(".", 1)[0] + "-report")
+    if gw.pipeline.message_count == 0:
+        raise LogError(f"{args.log}: no MAVLink message the pipeline reads (an empty or foreign log)")
     path = write_report(gw.pipeline, out, extra={"sortie": sortie})
     if args.json:
         doc = summarise(gw.pipeline, smoothed=True)

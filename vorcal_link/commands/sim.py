@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+from pathlib import Path
 
 from ..errors import UsageError
 from . import common
@@ -42,6 +44,13 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--asv-wrapped: only with --vor-source asv-sdr")
     if faults is not None and parse_connection(args.out).is_file:
         raise UsageError("--faults: link faults apply to network outputs, not to a file")
+    spec = parse_connection(args.out)
+    if spec.is_file:
+        out = Path(str(spec.path))
+        if not out.parent.is_dir():
+            raise UsageError(f"--out {out}: no such directory {str(out.parent)!r}")
+        if out.is_dir() or (out.exists() and not os.access(out, os.W_OK)) or not os.access(out.parent, os.W_OK):
+            raise UsageError(f"--out {out}: cannot be written")
     sent = run_endpoint(s, args.out, rate=rate, duration=args.duration, seed=args.seed,
                         signing=common.signing_from(args), faults=faults, progress=common.status,
                         exit_with_parent=args.exit_with_parent, vor_source=args.vor_source,

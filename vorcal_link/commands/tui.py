@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     spec = link.parse_connection(args.connect)
     truth = station_truth(s) if args.sim_truth else None
     gw = Gateway(s, args.connect, designs=common.designs_from(args, s), signing=common.signing_from(args),
-                 gnss_global_source=common.gnss_source_from(args),
+                 gnss_global_source=common.gnss_source_from(args), source=args.source,
                  record=args.record, truth_profile=truth, salvage=args.salvage,
                  replay_rate=replay_rate(args.replay_rate, spec.is_file))
     if spec.is_file:
