@@ -313,8 +313,19 @@ def test_signing_key_file(tmp_path: Path):
     empty.write_text("  \n")
     with pytest.raises(LinkError, match="empty"):
         link.load_signing_key(empty)
-    with pytest.raises(LinkError, match="cannot read"):
+    with pytest.raises(LinkError, match="no such file"):
         link.load_signing_key(tmp_path / "nope")
+    # the key or passphrase given where the path belongs is never echoed
+    for secret in (KEY.hex(), "correct-horse-battery-staple"):
+        with pytest.raises(LinkError) as info:
+            link.load_signing_key(secret)
+        assert secret not in str(info.value)
+    # 63 (or 65) hex digits: a raw key damaged in copying, not a passphrase
+    for n in (63, 65):
+        short = tmp_path / f"k{n}"
+        short.write_text((KEY.hex() * 2)[:n])
+        with pytest.raises(LinkError, match=f"{n} hex digits"):
+            link.load_signing_key(short)
 
 
 def test_signing_config_hides_key():
