@@ -103,3 +103,115 @@ def test_loss_agrees_with_mavloss_on_lossy_and_bursty_links(sortie_tlog, tmp_pat
     packets, lost = _mavloss(path)
     assert packets == written and lost == len(drop)  # the tool itself counts what was dropped
     assert _ours(path) == (packets, lost)
+
+
+# ---------------------------------------------------------------------------------------------
+# the two bias injections of an unsigned link: refused, counted, reported; profile within 3 sigma
+# ---------------------------------------------------------------------------------------------
+
+
+def _rotate_about_station(s, lat_e7: int, lon_e7: int, deg: float) -> tuple[int, int]:
+    """A position turned ``deg`` clockwise about the station (local flat-earth: metres matter
+    little here, the bearing is what the attack moves)."""
+    import math
+
+    lat0, lon0 = s.station.lat_deg, s.station.lon_deg
+    n = (lat_e7 * 1e-7 - lat0)
+    e = (lon_e7 * 1e-7 - lon0) * math.cos(math.radians(lat0))
+    a = math.radians(deg)
+    n2, e2 = n * math.cos(a) - e * math.sin(a), n * math.sin(a) + e * math.cos(a)
+    return int(round((lat0 + n2) * 1e7)), int(round((lon0 + e2 / math.cos(math.radians(lat0))) * 1e7))
+
+
+def _attacked_tlog(src: Path, dst: Path, attack: str, s) -> int:
+    """The sortie with a second system (id 2) repeating every radial +3 deg ('radials'), or
+    sending the aircraft's position and yaw turned 2 deg about the station ('rotation'), each
+    forged packet just before the genuine one. Returns the number of forged packets."""
+    import math
+
+    dec = MOD.MAVLink(None)
+    evil = MOD.MAVLink(None, srcSystem=2, srcComponent=1)
+    n = 0
+    with logs.TlogWriter(dst) as w:
+        for k, rec in enumerate(logs.open_log(src)):
+            if k < 100:  # the aircraft is heard first; then each forgery arrives before the genuine packet
+                w.write(rec.raw, rec.t_unix_s)
+                continue
+            m = dec.decode(bytearray(rec.raw))
+            forged = None
+            if attack == "radials" and m.get_type() == "VORCAL_VOR_RADIAL":
+                forged = MOD.MAVLink_vorcal_vor_radial_message(m.time_usec, (m.radial_deg + 3.0) % 360.0, m._ident_raw,
+                                                               m.frequency_khz, m.signal_dbm, m.flags)
+            elif attack == "rotation" and m.get_type() == "GLOBAL_POSITION_INT":
+                lat, lon = _rotate_about_station(s, m.lat, m.lon, 2.0)
+                forged = MOD.MAVLink_global_position_int_message(m.time_boot_ms, lat, lon, m.alt, m.relative_alt,
+                                                                 m.vx, m.vy, m.vz, m.hdg)
+            elif attack == "rotation" and m.get_type() == "ATTITUDE":
+                yaw = math.remainder(m.yaw + math.radians(2.0), 2 * math.pi)
+                forged = MOD.MAVLink_attitude_message(m.time_boot_ms, m.roll, m.pitch, yaw, m.rollspeed,
+                                                      m.pitchspeed, m.yawspeed)
+            if forged is not None:
+                w.write(bytes(forged.pack(evil)), rec.t_unix_s)
+                evil.seq = (evil.seq + 1) % 256
+                n += 1
+            w.write(rec.raw, rec.t_unix_s)
+    return n
+
+
+def _within_3_sigma(p) -> tuple[float, int]:
+    import numpy as np
+
+    res = p.tracks["20"].truth_residual.table()
+    ok = res["count"] > 0
+    return float(np.mean(np.abs(res["error_deg"][ok]) <= 3 * res["sigma_deg"][ok])), int(ok.sum())
+
+
+@pytest.mark.parametrize("attack", ["radials", "rotation"])
+def test_bias_injection_from_a_second_system_is_refused_counted_and_reported(sortie_tlog, tmp_path, attack):
+    import numpy as np
+
+    from sim.station import station_error_deg
+    from vorcal_link import config
+    from vorcal_link.gateway import Gateway
+    from vorcal_link.pipeline import Pipeline
+
+    s = config.load(overrides={"orbit.circuits": 0.3})
+    bad = tmp_path / f"{attack}.tlog"
+    forged = _attacked_tlog(sortie_tlog, bad, attack, s)
+    assert forged > 300
+
+    def truth(b):
+        return station_error_deg(b, s)
+
+    gw = Gateway(s, str(bad), truth_profile=truth)
+    gw.run()
+    snap = gw.snapshot()
+    assert snap.link.rejects == {"other_source": forged} and snap.link.other_sources == {(2, 1): forged}
+    assert any(n["level"] == "warning" and "system 2:1 ignored" in n["text"] for n in snap.notices)
+    frac, filled = _within_3_sigma(gw.pipeline)
+    assert filled >= 10 and frac >= 0.95
+    clean = Gateway(s, str(sortie_tlog), truth_profile=truth)
+    clean.run()
+    for name in gw.pipeline.tracks:  # nothing of the attack reached the filters or the profile
+        a, b = gw.pipeline.profile_tables()[name], clean.pipeline.profile_tables()[name]
+        assert np.array_equal(a["count"], b["count"]) and np.array_equal(a["error_deg"], b["error_deg"], equal_nan=True)
+    # the same file fed to the pipeline without the perimeter: the attack works (so this test can fail)
+    dec = MOD.MAVLink(None)
+    naive = Pipeline(s, truth_profile=truth)
+    naive.feed_many(dec.decode(bytearray(r.raw)) for r in logs.open_log(bad))
+    moved = naive.profile_tables()["20"]["error_deg"] - clean.pipeline.profile_tables()["20"]["error_deg"]
+    assert abs(np.nanmean(moved)) > 0.5
+
+
+def test_process_reports_other_sources(sortie_tlog, tmp_path):
+    from vorcal_link import config
+
+    bad = tmp_path / "radials.tlog"
+    forged = _attacked_tlog(sortie_tlog, bad, "radials", config.load(overrides={"orbit.circuits": 0.3}))
+    r = run_cli("process", str(bad), "--out", str(tmp_path / "rep"), "--json")
+    assert r.returncode == 0, r.stderr
+    import json
+
+    doc = json.loads(r.stdout)
+    assert doc["rejects"] == {"other_source": forged}
+    assert "system 2:1 ignored" in (tmp_path / "rep" / "summary.md").read_text()

@@ -394,6 +394,8 @@ class Gateway:
                 min(ev["count"], 65535), calibration.VALIDITY.index(ev.get("validity", "ok"))))
 
     def _notice(self, level: str, text: str) -> None:
+        key = (level, text)  # counted with the pipeline's own, so reports list it too
+        self.pipeline.notice_counts[key] = self.pipeline.notice_counts.get(key, 0) + 1
         ev = {"type": "notice", "t": self.pipeline.t_last, "level": level, "text": text}
         self._notices.append(ev)
         if self.on_event is not None:

@@ -103,11 +103,14 @@ def run(args: argparse.Namespace) -> int:
         common.status(f"salvaged: skipped {stats.skipped_bytes} bytes, {stats.resyncs} resyncs")
     if gw.pipeline.message_count == 0:
         raise LogError(f"{args.log}: no MAVLink message the pipeline reads (an empty or foreign log)")
-    path = write_report(gw.pipeline, out, extra={"sortie": sortie})
+    link_doc = {"source": gw.source.describe(), "rejects": gw.rejects.as_dict(),
+                "other_sources": {f"{k[0]}:{k[1]}": n for k, n in gw.source.others.items()}}
+    path = write_report(gw.pipeline, out, extra={"sortie": sortie, "link": link_doc})
     if args.json:
         doc = summarise(gw.pipeline, smoothed=True)
         doc["rejects"] = gw.rejects.as_dict()
         doc["sortie"] = sortie
+        doc["link"] = link_doc
         print(report.dumps(doc))
     else:
         print(path.read_text())
