@@ -181,14 +181,21 @@ def test_harmonic_sigma_bound_holds_for_any_correlation_and_is_tight_for_a_commo
 # ------------------------------------------------------------------------------ the history
 
 
-def test_store_trend_flags_the_changed_station_and_not_the_refly(sorties: dict[str, Path], tmp_path: Path) -> None:
-    reg = register(tmp_path / "s.toml")
-    db = tmp_path / "hist" / "history.sqlite"
+@pytest.fixture(scope="module")
+def stored(sorties: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The three sorties processed with --store: reports/a..c and hist/history.sqlite under it."""
+    d = tmp_path_factory.mktemp("stored")
+    reg = register(d / "s.toml")
     for name in ("a", "b", "c"):
         r = vorcal("process", str(sorties[name]), "--filters", "20,12", *CIRCUITS, "--stations", str(reg),
-                   "--out", str(tmp_path / "reports" / name), "--store", "--db", str(db))
+                   "--out", str(d / "reports" / name), "--store", "--db", str(d / "hist" / "history.sqlite"))
         assert r.returncode == 0, r.stderr
         assert "stored in" in r.stderr
+    return d
+
+
+def test_store_trend_flags_the_changed_station_and_not_the_refly(stored: Path, tmp_path: Path) -> None:
+    db = stored / "hist" / "history.sqlite"
     con = sqlite3.connect(db)
     assert con.execute("PRAGMA user_version").fetchone()[0] == history.VERSION
     assert con.execute("SELECT count(*) FROM sortie").fetchone()[0] == 3
@@ -214,20 +221,19 @@ def test_store_trend_flags_the_changed_station_and_not_the_refly(sorties: dict[s
     assert r.returncode == 2 and "not stored for KJE (stored: 12, 20)" in r.stderr
 
     # import: the same reports again are recognised, a fresh database takes them all
-    r = vorcal("history", "import", str(tmp_path / "reports"), "--db", str(db))
+    r = vorcal("history", "import", str(stored / "reports"), "--db", str(db))
     assert r.returncode == 0 and "0 sortie(s) stored" in r.stdout and "3 already there" in r.stdout
-    r = vorcal("history", "import", str(tmp_path / "reports"), "--db", str(tmp_path / "fresh.sqlite"), "--json")
+    r = vorcal("history", "import", str(stored / "reports"), "--db", str(tmp_path / "fresh.sqlite"), "--json")
     assert r.returncode == 0 and len(json.loads(r.stdout)["stored"]) == 3
     fresh = history.connect(tmp_path / "fresh.sqlite")
     assert [i.value for i in history.trend(fresh, "KJE", "20")] == \
         [i.value for i in history.trend(history.connect(db), "KJE", "20")]
 
 
-def test_an_old_database_is_migrated(sorties: dict[str, Path], tmp_path: Path) -> None:
+def test_an_old_database_is_migrated(stored: Path, tmp_path: Path) -> None:
     """A version-1 file (no sigma, no validity, written as version 1 wrote it) opens at the
     current version, with the fit's sigma derived from its bins exactly as a new store does."""
-    rep = tmp_path / "rep"
-    assert cli.main(["process", str(sorties["a"]), "--filters", "20", *CIRCUITS, "--out", str(rep)]) == 0
+    rep = stored / "reports" / "a"
     doc = json.loads((rep / "report.json").read_text())
     old = tmp_path / "old.sqlite"
     con = history.connect(old, upto=1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -11,7 +12,7 @@ from ..config import Scenario
 from ..errors import UsageError
 from ..gateway import Gateway
 from ..logs import DamagedLogError, LogError
-from ..process import summarise, write_report
+from ..process import write_report
 from . import common
 
 REPORT_FILES = ("summary.md", "report.json")
@@ -106,11 +107,9 @@ def run(args: argparse.Namespace) -> int:
     link_doc = {"source": gw.source.describe(), "rejects": gw.rejects.as_dict(),
                 "other_sources": {f"{k[0]}:{k[1]}": n for k, n in gw.source.others.items()}}
     path = write_report(gw.pipeline, out, extra={"sortie": sortie, "link": link_doc})
-    if args.json:
-        doc = summarise(gw.pipeline, smoothed=True)
+    if args.json:  # the report just written (smoothing again would double the work)
+        doc = json.loads((out / "report.json").read_text())
         doc["rejects"] = gw.rejects.as_dict()
-        doc["sortie"] = sortie
-        doc["link"] = link_doc
         print(report.dumps(doc))
     else:
         print(path.read_text())
