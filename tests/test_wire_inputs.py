@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from sim.endpoint import encode, sortie_streams
@@ -305,3 +307,51 @@ def test_asv_payload_gnss_fields_are_aiding_once_per_fix(tmp_path):
     assert p.gnss_source[0] == "ASV_SDR_RECORD_DATA_VOR"
     assert abs(info.fixes - records / 5) <= 2  # 5 records per fix
     assert info.state == "ok" and info.rejected <= 2 and info.used > 0.8 * info.fixes
+
+
+def test_gnss_messages_parse_with_unknowns_unix_time_and_ignore_flags(mod):
+    """GPS_RAW_INT: 0 and UINT32_MAX accuracies are unknown, alt_ellipsoid preferred, UNIX
+    stamps mapped through SYSTEM_TIME; GPS_INPUT honours its ignore flags; no fix, no fix."""
+    from vorcal_link import gnss
+
+    mav = mod.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def wire(m):
+        return mod.MAVLink(None).decode(bytearray(m.pack(mav)))
+
+    raw = wire(mav.gps_raw_int_encode(1_700_000_000_500_000, 3, 600_000_000, 110_000_000, 1_200_000, 100, 150,
+                                      1000, 9000, 10, alt_ellipsoid=1_240_000, h_acc=0, v_acc=0xFFFFFFFF,
+                                      vel_acc=250, hdg_acc=0, yaw=0))
+    assert gnss.from_gps_raw_int(raw, None) is None  # UNIX time, no SYSTEM_TIME yet
+    fix = gnss.from_gps_raw_int(raw, 1_700_000_000_000_000 - 1_200_000_000)
+    assert fix.t == 1200.5 and fix.alt == 1240.0 and fix.h_acc is None and fix.v_acc is None
+    assert fix.vel_acc == 0.25 and fix.v_n == pytest.approx(0.0, abs=1e-12) and fix.v_e == pytest.approx(10.0)
+    assert fix.lat == pytest.approx(math.radians(60.0)) and fix.lon == pytest.approx(math.radians(11.0))
+    boot = wire(mav.gps_raw_int_encode(5_000_000, 3, 1, 2, 3, 0, 0, 65535, 65535, 0, alt_ellipsoid=0, h_acc=1500,
+                                       v_acc=0, vel_acc=0, hdg_acc=0, yaw=0))
+    fix = gnss.from_gps_raw_int(boot, None)
+    assert fix.t == 5.0 and fix.alt == 0.003 and fix.h_acc == 1.5 and fix.v_n is None
+    nofix = wire(mav.gps_raw_int_encode(5_100_000, 1, 0, 0, 0, 0, 0, 0, 0, 0, alt_ellipsoid=0, h_acc=0, v_acc=0,
+                                        vel_acc=0, hdg_acc=0, yaw=0))
+    assert gnss.from_gps_raw_int(nofix, None) is None
+    ign = gnss.GPS_INPUT_IGNORE_ALT | gnss.GPS_INPUT_IGNORE_VEL_HORIZ | gnss.GPS_INPUT_IGNORE_VERTICAL_ACCURACY
+    inp = wire(mav.gps_input_encode(7_000_000, 0, ign, 0, 0, 3, 600_000_000, 110_000_000, 1200.0, 1.0, 1.0,
+                                    1.0, 2.0, 0.0, 0.2, 2.5, 4.0, 12))
+    fix = gnss.from_gps_input(inp, None)
+    assert fix.t == 7.0 and fix.alt is None and fix.v_n is None and fix.h_acc == 2.5 and fix.v_acc is None
+    assert fix.vel_acc == pytest.approx(0.2)
+
+
+def test_global_position_is_gnss_only_from_the_named_source(mod):
+    """--gnss-from-global-position 1/220: that source's GLOBAL_POSITION_INT is a GNSS fix and
+    not INS; the autopilot's (1/1) stays the INS."""
+    ins = mod.MAVLink(None, srcSystem=1, srcComponent=1)
+    rx = mod.MAVLink(None, srcSystem=1, srcComponent=220)
+    p = Pipeline(SCENARIO, gnss_global_source=(1, 220))
+    for k in range(3):
+        for sender, lat in ((ins, 600_000_000), (rx, 600_000_900)):
+            m = sender.global_position_int_encode(1_000_000 + 100 * k, lat, 110_000_000, 1_200_000, 0, 0, 0, 0, 0)
+            p.feed(mod.MAVLink(None).decode(bytearray(m.pack(sender))))
+    assert len(p.ins.pos_t) == 3 and all(abs(v[0] - math.radians(60.0)) < 1e-12 for v in p.ins.pos)
+    assert p.gnss_source == ("GLOBAL_POSITION_INT", 1, 220)
+    assert len(p.gnss_queue) + p.integrity.info.fixes == 3
