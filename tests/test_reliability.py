@@ -191,7 +191,9 @@ def test_signed_sortie_rejects_unsigned_forged_and_replayed_packets(tmp_path, ke
     assert gw.pipeline.tracks["20"].filt.stats.updates == len(lasers) >= 10
     assert points and all(abs(p["t"] * 5 - round(p["t"] * 5)) < 1e-5 for p in points)  # none injected
     frac, filled = within_3_sigma(gw.pipeline)
-    assert filled >= 20 and frac >= 0.95
+    # 0.6 circuits is 21.6 bins of 10 deg; bins start once the second shot (30 s, about 20 deg
+    # in) has confirmed the first fix
+    assert filled >= 16 and frac >= 0.95
     # the key appears in no output: recordings (decompressed too), report, notices
     report = save_report(gw, tmp_path / "report")
     blobs = [(tmp_path / "s.tlog").read_bytes(), (tmp_path / "s.mcap").read_bytes(),
