@@ -215,3 +215,113 @@ def test_process_reports_other_sources(sortie_tlog, tmp_path):
     doc = json.loads(r.stdout)
     assert doc["rejects"] == {"other_source": forged}
     assert "system 2:1 ignored" in (tmp_path / "rep" / "summary.md").read_text()
+
+
+# ---------------------------------------------------------------------------------------------
+# tcpin, liveness
+# ---------------------------------------------------------------------------------------------
+
+
+def _free_port(kind: int) -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_for(cond, timeout: float = 60.0) -> None:
+    import time
+
+    end = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < end, "timed out"
+        time.sleep(0.05)
+
+
+def test_a_silent_tcp_client_cannot_keep_the_aircraft_out():
+    import socket
+
+    from vorcal_link import config
+    from vorcal_link.gateway import Gateway
+
+    port = _free_port(socket.SOCK_STREAM)
+    gw = Gateway(config.load(overrides={"orbit.circuits": 0.3}), f"tcpin:127.0.0.1:{port}")
+    gw.start()
+    silent = None
+    try:
+        def listening() -> bool:
+            nonlocal silent
+            try:
+                silent = socket.create_connection(("127.0.0.1", port), timeout=1)
+            except OSError:
+                return False
+            return True
+
+        _wait_for(listening)  # the silent client: connects first, sends nothing, stays
+        sim = subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"tcp:127.0.0.1:{port}",
+                                "--rate", "max", "--duration", "60"], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, cwd=ROOT)
+        assert sim.wait(120) == 0, sim.stderr.read().decode()
+        _wait_for(lambda: gw.snapshot().messages > 4000)
+        dropped = gw._receiver.idle_clients_dropped
+    finally:
+        if silent is not None:
+            silent.close()
+        gw.stop()
+    assert dropped == 1 and gw.error is None
+
+
+def test_live_port_in_use_stale_heartbeat_and_idle_exit():
+    import socket
+
+    port = _free_port(socket.SOCK_DGRAM)
+    live = subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "live", "--connect", f"udpin:127.0.0.1:{port}",
+                             "--json", "--status-every", "1", "--idle-exit", "8", "--set", "orbit.circuits=0.3"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, cwd=ROOT)
+    try:
+        def bound() -> bool:  # the first live holds the port
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+                try:
+                    probe.bind(("127.0.0.1", port))
+                except OSError:
+                    return True
+            return False
+
+        _wait_for(bound)
+        second = run_cli("live", "--connect", f"udpin:127.0.0.1:{port}", "--duration", "0.5")
+        assert second.returncode == 2 and "in use" in second.stderr, second.stderr
+        assert len(second.stderr.strip().splitlines()) == 1
+        sim = run_cli("sim", "--out", f"udpout:127.0.0.1:{port}", "--rate", "20", "--duration", "30")
+        assert sim.returncode == 0, sim.stderr
+        out, err = live.communicate(timeout=120)  # it exits by itself once the source is silent
+    finally:
+        live.kill()
+    assert live.returncode == 0, err.decode()
+    assert "silent for 8 s" in err.decode()
+    import json
+
+    notices = [json.loads(line) for line in out.splitlines() if b'"notice"' in line]
+    assert any("no heartbeat from the aircraft" in n["text"] for n in notices)
+
+
+def test_sighup_closes_the_recording_cleanly(tmp_path):
+    import signal
+    import socket
+
+    port = _free_port(socket.SOCK_DGRAM)
+    mcap = tmp_path / "hup.mcap"
+    live = subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "live", "--connect", f"udpin:127.0.0.1:{port}",
+                             "--record", str(mcap), "--status-every", "0.5", "--set", "orbit.circuits=0.3"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, cwd=ROOT)
+    try:
+        _wait_for(lambda: mcap.exists())
+        sim = run_cli("sim", "--out", f"udpout:127.0.0.1:{port}", "--rate", "20", "--duration", "20")
+        assert sim.returncode == 0, sim.stderr
+        live.send_signal(signal.SIGHUP)
+        _, err = live.communicate(timeout=60)
+    finally:
+        live.kill()
+    assert live.returncode == 0, err.decode()
+    n = sum(1 for _ in logs.open_log(mcap))  # no salvage needed: the summary was written
+    assert n > 500

@@ -114,7 +114,8 @@ class Gateway:
         self._rx_lock = threading.Lock()  # the receiver's counters are read from other threads
         self._track: deque[tuple[float, float]] = deque(maxlen=2000)
         self.done = False
-        self._last_rx = time.monotonic()  # when the last accepted message arrived (live links)
+        self._last_rx: float | None = None  # when the last accepted message arrived (live links)
+        self._conn: Any = None  # a socket opened by start(), handed to the reader thread
         self.error: str | None = None
         self.log_stats: logs.LogStats | None = None
         self.rejects = link.RejectCounter()
@@ -134,6 +135,10 @@ class Gateway:
     # ------------------------------------------------------------------ control
 
     def start(self) -> threading.Thread:
+        if not self.spec.is_file and self._conn is None:
+            # opened here, in the caller's thread: a taken port or a bad device is the caller's
+            # one-line error, not a message the reader thread leaves behind
+            self._conn = link.open_mavlink(self.url, signing=self.signing)
         self._thread = threading.Thread(target=self._run_guarded, name="vorcal-gateway", daemon=True)
         self._thread.start()
         return self._thread
@@ -209,7 +214,7 @@ class Gateway:
             self.done = True
 
     def _run_socket(self) -> None:
-        conn = link.open_mavlink(self.url, signing=self.signing)
+        conn, self._conn = self._conn or link.open_mavlink(self.url, signing=self.signing), None
         self._receiver = link.MavlinkReceiver(conn, source=self.source)
         self.validator = self._receiver.validator
         next_link_record = 0.0
@@ -402,8 +407,9 @@ class Gateway:
             self.on_event(ev)
 
     def silent_s(self) -> float:
-        """Seconds since the source last delivered an accepted message."""
-        return time.monotonic() - self._last_rx
+        """Seconds since the source last delivered an accepted message (0 before the first:
+        a gateway started before the aircraft waits for it)."""
+        return 0.0 if self._last_rx is None else time.monotonic() - self._last_rx
 
     def wait_idle(self, interval: float = 0.25, polls: int = 3) -> None:
         """Block until ``polls`` snapshots in a row, ``interval`` apart, show no new message:

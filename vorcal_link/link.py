@@ -456,6 +456,7 @@ class MavlinkReceiver:
         max_batch: int = 20000,
         clock: Callable[[], float] = time.time,
         source: SourcePolicy | None = None,
+        tcp_idle_s: float = 3.0,
     ) -> None:
         dialect.load()
         from pymavlink import mavutil
@@ -471,6 +472,9 @@ class MavlinkReceiver:
         self.validator = ValidatorState()
         self.source = SourcePolicy() if source is None else source
         self.reconnects = 0
+        self.tcp_idle_s = tcp_idle_s
+        self.idle_clients_dropped = 0
+        self._tcp_last_data = 0.0
         self.io_errors = 0
         self.eof = False
         self._is_udp = isinstance(conn, mavutil.mavudp)
@@ -628,7 +632,20 @@ class MavlinkReceiver:
         return data
 
     def _read_tcp_server(self) -> bytes:
+        """One client at a time (one byte stream for the parser); a client silent for
+        ``tcp_idle_s`` while another waits to connect is dropped for it, so a connection that
+        sends nothing cannot keep the aircraft out."""
         conn = self.conn
+        if conn.port is not None and time.monotonic() - self._tcp_last_data > self.tcp_idle_s:
+            try:
+                waiting = bool(select.select([conn.listen], [], [], 0)[0])
+            except (OSError, ValueError):
+                waiting = False
+            if waiting:
+                self.idle_clients_dropped += 1
+                conn.port.close()
+                conn.port = None
+                conn.fd = conn.listen.fileno()
         if conn.port is None:
             try:
                 sock, _addr = conn.listen.accept()
@@ -638,6 +655,7 @@ class MavlinkReceiver:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             conn.port = sock
             conn.fd = sock.fileno()
+            self._tcp_last_data = time.monotonic()
             self._reset_parser()
         try:
             data = conn.port.recv(65536)
@@ -645,6 +663,8 @@ class MavlinkReceiver:
             return b""
         except OSError:
             data = b""
+        if data:
+            self._tcp_last_data = time.monotonic()
         if not data:
             try:
                 conn.port.close()
