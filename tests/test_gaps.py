@@ -170,6 +170,10 @@ def test_outage_points_are_bridged_and_left_out_of_the_fit(messages):
     assert f["left_out_filtered"] == {"reacquiring": 0, "inconsistent": 0, "bridged": int(flagged.sum())}
     md = process.markdown(doc)
     assert f"{int(flagged.sum())} bins left out of the harmonic fit and the tolerance verdict" in md
+    # every report states the model it ran: the JSON, the Markdown and each filter status
+    assert doc["filter_model"] == "full" and doc["reduced_treatment"] == "consider"
+    assert "Filter model: `full`" in md and "`consider`" in md
+    assert {e["model"] for e in events if e["type"] == "filter_status"} == {"full"}
     # the fit is the fit of the ok bins alone
     from vorcal_link import calibration
 
