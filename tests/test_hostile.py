@@ -325,3 +325,35 @@ def test_sighup_closes_the_recording_cleanly(tmp_path):
     assert live.returncode == 0, err.decode()
     n = sum(1 for _ in logs.open_log(mcap))  # no salvage needed: the summary was written
     assert n > 500
+
+
+def test_a_future_signed_packet_on_the_aircrafts_link_id_is_not_silent():
+    """A sender holding the key stamps one packet far ahead on the aircraft's link id: pymavlink
+    then refuses the genuine sender's packets as replays. Counted, and a warning notice says why."""
+    import hashlib
+    import socket
+
+    from vorcal_link import config
+    from vorcal_link.gateway import Gateway
+
+    key = hashlib.sha256(b"shared").digest()
+    port = _free_port(socket.SOCK_DGRAM)
+    gw = Gateway(config.load(overrides={"orbit.circuits": 0.3}), f"udpin:127.0.0.1:{port}",
+                 signing=link.SigningConfig(key))
+    gw.start()
+    ahead = link.open_mavlink(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1,
+                              signing=link.SigningConfig(key))
+    genuine = link.open_mavlink(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1,
+                                signing=link.SigningConfig(key))
+    try:
+        ahead.mav.signing.timestamp += 10**12  # about 4 months ahead, in 10 us units
+        link.send(ahead, ahead.mav.attitude_encode(1000, 0.0, 0.0, 0.0, 0, 0, 0))
+        _wait_for(lambda: gw.snapshot().link is not None and gw.snapshot().link.accepted == 1)
+        for k in range(60):
+            link.send(genuine, genuine.mav.attitude_encode(1001 + k, 0.0, 0.0, 0.0, 0, 0, 0))
+        _wait_for(lambda: gw.snapshot().link.rejects.get("replay", 0) == 60)
+        _wait_for(lambda: any("refused as replays" in n["text"] for n in gw.snapshot().notices))
+    finally:
+        ahead.close()
+        genuine.close()
+        gw.stop()

@@ -116,6 +116,7 @@ class Gateway:
         self.done = False
         self._last_rx: float | None = None  # when the last accepted message arrived (live links)
         self._conn: Any = None  # a socket opened by start(), handed to the reader thread
+        self._replay_notice_at = 50  # replays that raise the next notice (50, then x10)
         self.error: str | None = None
         self.log_stats: logs.LogStats | None = None
         self.rejects = link.RejectCounter()
@@ -226,6 +227,7 @@ class Gateway:
                 age = None if hb is None else self._receiver.clock() - hb
             if batch:
                 self._last_rx = time.monotonic()
+            self._replay_notice()
             if age is not None and (age > STALE_HEARTBEAT_S) != stale:
                 stale = not stale
                 with self._lock:
@@ -303,6 +305,18 @@ class Gateway:
             with self._lock:
                 for ev in self.pipeline.feed_many(msg for _, msg in held[i:i + CHUNK]):
                     self._publish(ev)
+
+    def _replay_notice(self) -> None:
+        rx = self._receiver
+        replays = 0 if rx is None else rx.rejects.get("replay", 0)
+        if replays >= self._replay_notice_at:
+            # correctly signed yet refused, in numbers: a sender on the same link id stamped
+            # ahead of the genuine one (pymavlink keeps the newest) locks it out; say so
+            self._replay_notice_at = replays * 10
+            with self._lock:
+                self._notice("warning", f"{replays} correctly signed packets refused as replays: a sender on the "
+                                        "same signing link id stamped ahead of this one (a clock set ahead, or a "
+                                        "recording replayed); restart the gateway once that sender is gone")
 
     def _perimeter_notices(self) -> None:
         """Say what the source policy and the time base did: a lock taken, a foreign source
