@@ -347,7 +347,11 @@ def test_lossy_link_and_hostile_traffic(sensor_runs):
         # deterministic case is test_vor_sample_at_an_extrapolated_laser_time below
         pytest.xfail(f"known pipeline bug, the gateway stopped: {snap.error}")
     assert snap.error is None
-    for reason, n in Counter(r for r, _ in mixed).items():
+    expected = Counter(r for r, _ in mixed)
+    # the time frames are SYSTEM_TIME from system 99: since the source policy, refused as
+    # other_source before their time is looked at (test_link.py covers the time reasons)
+    expected["other_source"] = sum(expected.pop(r) for r in ("time_backwards", "time_jump", "duplicate"))
+    for reason, n in expected.items():
         assert snap.link.rejects.get(reason, 0) >= n, (reason, snap.link.rejects)
     assert set(snap.link.rejects) <= set(link.REJECT_REASONS)
     assert 0.15 <= snap.link.loss_by_source[(1, 1)] <= 0.25, snap.link.loss_by_source
@@ -396,7 +400,10 @@ def test_gateway_reconnects_after_the_endpoint_restarts(kind):
         gw.stop()
     assert after.error is None
     assert after.link.accepted > before.link.accepted + 8_000
-    assert after.link.sender_restarts >= 1  # the new sim's clock starts again
+    # the new sim's clock starts again: re-based after a second of agreeing streams, or (at 100x
+    # real time a second is 100 s of sortie) caught up with the old clock first, its packets
+    # until then refused as late
+    assert after.link.sender_restarts >= 1 or after.link.rejects.get("time_backwards", 0) > 1000
     assert gw.pipeline.tracks["20"].filt.stats.updates > updates_before + 5
     if kind == "tcp":
         assert after.link.reconnects >= 1
