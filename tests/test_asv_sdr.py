@@ -7,15 +7,14 @@ import contextlib
 import io
 import json
 import shutil
-import socket
 import struct
 import subprocess
 import sys
-import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+from tcp_sortie import fly_into, free_tcp_port
 
 from vorcal_link import asv_sdr, config, dialect, link
 from vorcal_link.dialect import generate
@@ -235,23 +234,11 @@ def test_payload_wrapped_over_tcp_live_then_tlog_and_mcap_processed(tmp_path, pl
     """sim --vor-source asv-sdr --asv-wrapped -> TCP (lossless, so the radials are the reference's)
     -> live gateway recording tlog + MCAP -> vorcal process of both: the profile is the one our
     own receiver's sortie gives."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sk:  # a free port from the OS
-        sk.bind(("127.0.0.1", 0))
-        port = sk.getsockname()[1]
+    port = free_tcp_port()
     gw = Gateway(config.load(overrides={"orbit.circuits": 1.15}), f"tcpin:127.0.0.1:{port}",
                  record=tmp_path / "s.mcap", tlog=tmp_path / "s.tlog")
-    gw.start()
-    time.sleep(0.3)
-    sim = subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"tcp:127.0.0.1:{port}",
-                            "--rate", "max", "--duration", "900", "--vor-source", "asv-sdr", "--asv-wrapped",
-                            *SORTIE], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        sim.wait(timeout=240)
-        gw.wait_idle(0.3)
-        snap = gw.snapshot()
-    finally:
-        gw.stop()
-    assert sim.returncode == 0, sim.stderr.read().decode()
+    snap = fly_into(gw, port, "--duration", "900", "--vor-source", "asv-sdr", "--asv-wrapped", *SORTIE,
+                    timeout=240)
     p = gw.pipeline
     records = snap.link.counts[asv_sdr.RECORD_VOR]
     assert records > 3000 and p.vor_sources == {"asv-sdr payload": records}  # each one placed

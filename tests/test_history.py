@@ -200,6 +200,9 @@ def test_store_trend_flags_the_changed_station_and_not_the_refly(stored: Path, t
     assert con.execute("PRAGMA user_version").fetchone()[0] == history.VERSION
     assert con.execute("SELECT count(*) FROM sortie").fetchone()[0] == 3
     assert con.execute("SELECT count(*) FROM bin WHERE count > 0").fetchone()[0] >= 3 * 2 * 30
+    # every filled bin keeps the validity the report gave it
+    stored_validity = {v for (v,) in con.execute("SELECT DISTINCT validity FROM bin WHERE count > 0")}
+    assert stored_validity and stored_validity <= set(calibration.VALIDITY), stored_validity
     con.close()
 
     r = vorcal("history", "KJE", "--db", str(db), "--json", "--out", str(tmp_path / "trend"))

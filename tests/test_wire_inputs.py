@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+from tcp_sortie import fly_into, free_tcp_port
 
 from sim.endpoint import encode, sortie_streams
 from vorcal_link import config, dialect
@@ -183,31 +184,14 @@ def test_spoofed_gnss_through_tcp_live_then_tlog_and_mcap(tmp_path):
     GNSS-aided filter, recording tlog + MCAP -> both processed: the spoof is found within 3 laser
     shots of exceeding 3 sigma of the laser-INS solution, the aided filter is reset to the laser,
     and both profiles end within 3 sigma of the true station error."""
-    import socket
-    import subprocess
-    import sys
-    import time
-
     from sim import gnss as simgnss
 
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sk:
-        sk.bind(("127.0.0.1", 0))
-        port = sk.getsockname()[1]
+    port = free_tcp_port()
     events: list[dict] = []
     gw = _spoof_gateway(f"tcpin:127.0.0.1:{port}", record=tmp_path / "s.mcap", tlog=tmp_path / "s.tlog",
                         on_event=events.append)
-    gw.start()
-    time.sleep(0.3)
     sets = [a for k, v in SPOOF_SET.items() for a in ("--set", f"{k}={str(v).lower()}")]
-    sim = subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"tcp:127.0.0.1:{port}",
-                            "--rate", "max", *sets], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        sim.wait(timeout=300)
-        gw.wait_idle(0.3)
-        snap = gw.snapshot()
-    finally:
-        gw.stop()
-    assert sim.returncode == 0, sim.stderr.read().decode()
+    snap = fly_into(gw, port, *sets)
     p = gw.pipeline
     info = p.integrity.info
     assert snap.gnss["state"] == "excluded" and snap.gnss["used_by"] == ["20g"] and snap.link.rejects == {}
@@ -239,11 +223,6 @@ def test_shots_on_a_second_target_through_tcp_live_and_mcap(tmp_path):
     -> live gateway recording MCAP -> processed again. Each shot reaches its target's model
     (both targets used, nothing dropped), the second target breaks the heading symmetry
     (sigma_cal well below the station-only sortie's) and the bins stay within 3 sigma of truth."""
-    import socket
-    import subprocess
-    import sys
-    import time
-
     from sim.station import station_error_deg
     from vorcal_link.gateway import Gateway
 
@@ -252,23 +231,10 @@ def test_shots_on_a_second_target_through_tcp_live_and_mcap(tmp_path):
                     '[[targets]]\nname = "T1"\neast_m = 3000.0\n')
     s = config.load(toml)
     plain = config.load(overrides={"orbit.circuits": 1.2})
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sk:
-        sk.bind(("127.0.0.1", 0))
-        port = sk.getsockname()[1]
+    port = free_tcp_port()
     gw = Gateway(s, f"tcpin:127.0.0.1:{port}", record=tmp_path / "s.mcap",
                  truth_profile=lambda b: station_error_deg(b, s))
-    gw.start()
-    time.sleep(0.3)
-    sim = subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"tcp:127.0.0.1:{port}",
-                            "--rate", "max", "--scenario", str(toml)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        sim.wait(timeout=300)
-        gw.wait_idle(0.3)
-        snap = gw.snapshot()
-    finally:
-        gw.stop()
-    assert sim.returncode == 0, sim.stderr.read().decode()
+    snap = fly_into(gw, port, "--scenario", str(toml))
     p = gw.pipeline
     assert set(p.shots_by_target) == {0, 1} and abs(p.shots_by_target[0] - p.shots_by_target[1]) <= 1
     assert not any("dropped" in text for (_, text) in p.notice_counts)
