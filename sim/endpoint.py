@@ -42,6 +42,11 @@ from .truth import indicated_position
 BOOT_OFFSET_S = 1200.0  # the INS was aligned on the ground 20 min before the orbit (paper §3)
 ATTITUDE_HZ, POSITION_HZ, HEARTBEAT_HZ = 50.0, 10.0, 1.0
 SIMULATED = 128  # flags bit in our messages: simulated data must not pass as a real calibration
+MAX_BEHIND_S = 0.2
+"""How far a paced simulator may fall behind the wall clock (a busy machine) before it slips its
+schedule. A real aircraft never sends faster than its rates; a catch-up burst over UDP overflows
+the receiver's socket buffer and is lost, so the simulator slips instead (aircraft time stays
+continuous, only the pacing moves)."""
 VALID = 1
 VOR_SOURCES = ("vorcal", "asv-sdr")
 PAYLOAD_COMPONENT = 25  # MAV_COMP_ID_USER1: the SDR payload beside the autopilot (component 1)
@@ -310,6 +315,8 @@ def run_endpoint(s: Scenario, url: str, *, rate: float | None = 10.0, duration: 
                 lag = e.t / rate - (time.monotonic() - wall0)
                 if lag > 0.002:
                     time.sleep(lag)
+                elif lag < -MAX_BEHIND_S:
+                    wall0 += -MAX_BEHIND_S - lag  # slip the schedule: never burst to catch up
             if payload and e.kind == "GNSS":
                 payload_fix = e.values  # the payload's own receiver sees the same sky
             if payload and e.kind in ("VOR", "HEARTBEAT"):

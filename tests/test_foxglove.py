@@ -34,11 +34,12 @@ def free_tcp_port() -> int:
 def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("foxglove") / "sortie.mcap"
     port = free_tcp_port()
+    # paced (10 s of wall time), so the once-a-second link records see the client connected
     gw = Gateway(config.load(), f"tcpin:127.0.0.1:{port}", record=path)
     gw.start()
     try:
         sim = subprocess.run([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"tcp:127.0.0.1:{port}",
-                              "--rate", "max", "--duration", "200"], capture_output=True, text=True, timeout=180)
+                              "--rate", "20", "--duration", "200"], capture_output=True, text=True, timeout=180)
         assert sim.returncode == 0, sim.stderr
         gw.wait_idle(0.3)
     finally:

@@ -133,8 +133,5 @@ def test_heavy_driver_smoke():
     """bench/fuzz.py itself runs (a small number of cases, plain, streamed and signed)."""
     r = fuzz.heavy(2500, seed=2, mutate_fraction=0.2, log=lambda *_: None, sortie_s=40.0)
     assert r["cases"] == 2500 and r["sorties"] >= 3 and r["signed_sorties"] >= 1
-    known = [f for f in r["failures"] if "IndexError: too many indices" in f]
-    if r["failures"] and len(known) == len(r["failures"]):
-        pytest.xfail("known pipeline bug (see test_vor_sample_at_an_extrapolated_laser_time): " + known[0][-200:])
     assert not r["failures"], r["failures"][:3]
     assert r["accepted"] > 10_000 and sum(r["rejects"].values()) > 100

@@ -334,18 +334,19 @@ def test_lossy_link_and_hostile_traffic(sensor_runs):
         time.sleep(0.1)
         mixed = [(r, f) for r, fs in frames.items() for f in fs]
         random.Random(3).shuffle(mixed)
-        for _, f in mixed:
-            sock.sendto(f, ("127.0.0.1", port))
-            time.sleep(0.002)
+        for k in range(0, len(mixed), 10):
+            # ten at a time, the next ten once the gateway has refused these: on a busy machine
+            # a faster burst overflows the socket buffer, and the kernel, not the gateway, drops it
+            chunk = mixed[k:k + 10]
+            want = sum(gw.snapshot().link.rejects.values()) + len(chunk)
+            for _, f in chunk:
+                sock.sendto(f, ("127.0.0.1", port))
+            wait_for(lambda want=want: sum(gw.snapshot().link.rejects.values()) >= want, timeout=60)
         drain(gw, sim)
         snap = gw.snapshot()
     finally:
         sock.close()
         gw.stop()
-    if snap.error and snap.error.startswith("IndexError"):
-        # whether a lost INS packet falls just before a laser shot depends on the run; the
-        # deterministic case is test_vor_sample_at_an_extrapolated_laser_time below
-        pytest.xfail(f"known pipeline bug, the gateway stopped: {snap.error}")
     assert snap.error is None
     expected = Counter(r for r, _ in mixed)
     # the time frames are SYSTEM_TIME from system 99: since the source policy, refused as
