@@ -53,26 +53,23 @@ class Profile:
 
     def add(self, bearing_deg, error_deg, cal_sigma_deg, validity: str = "ok") -> np.ndarray:
         """Add samples (scalars or arrays) of one ``validity``; returns their bin indices."""
-        b = np.atleast_1d(self.bin_of(bearing_deg))
-        e = np.atleast_1d(np.asarray(error_deg, float))
-        c = np.atleast_1d(np.asarray(cal_sigma_deg, float))
-        np.add.at(self.by_validity[:, VALIDITY.index(validity)], b, 1)
-        np.add.at(self.count, b, 1)
-        np.add.at(self.sum, b, e)
-        np.add.at(self.sum_sq, b, e**2)
-        np.add.at(self.sum_cal_var, b, c**2)
-        return b
+        return self._accumulate(np.add, bearing_deg, error_deg, cal_sigma_deg, validity)
 
     def remove(self, bearing_deg, error_deg, cal_sigma_deg, validity: str = "ok") -> None:
         """Take out samples added before (the exact inverse of :meth:`add`)."""
+        self._accumulate(np.subtract, bearing_deg, error_deg, cal_sigma_deg, validity)
+
+    def _accumulate(self, op: np.ufunc, bearing_deg, error_deg, cal_sigma_deg, validity: str) -> np.ndarray:
+        """The bins' running sums, moved by ``op`` (add or subtract) for each sample."""
         b = np.atleast_1d(self.bin_of(bearing_deg))
         e = np.atleast_1d(np.asarray(error_deg, float))
         c = np.atleast_1d(np.asarray(cal_sigma_deg, float))
-        np.subtract.at(self.by_validity[:, VALIDITY.index(validity)], b, 1)
-        np.subtract.at(self.count, b, 1)
-        np.subtract.at(self.sum, b, e)
-        np.subtract.at(self.sum_sq, b, e**2)
-        np.subtract.at(self.sum_cal_var, b, c**2)
+        op.at(self.by_validity[:, VALIDITY.index(validity)], b, 1)
+        op.at(self.count, b, 1)
+        op.at(self.sum, b, e)
+        op.at(self.sum_sq, b, e**2)
+        op.at(self.sum_cal_var, b, c**2)
+        return b
 
     @property
     def centres_deg(self) -> np.ndarray:
