@@ -139,8 +139,9 @@ def test_mavproxy_headless_with_our_dialect_forwards_our_messages(tools: dict, t
                              env=env, cwd=tmp_path)
     seen: dict[str, int] = {}
     try:
-        deadline = time.monotonic() + 60
-        while proxy.poll() is None and not seen and time.monotonic() < deadline:  # until it listens
+        deadline = time.monotonic() + 180
+        # fly again until a whole laser shot got through: MAVProxy may start listening mid-sortie
+        while proxy.poll() is None and "VORCAL_LASER_RANGE" not in seen and time.monotonic() < deadline:
             sim = subprocess.run([sys.executable, "-m", "vorcal_link.cli", "sim", "--out",
                                   f"udpout:127.0.0.1:{p_in}", "--rate", "20", "--duration", "70"],
                                  env=env, capture_output=True, timeout=120)
