@@ -1,7 +1,8 @@
 """Hostile and faulty links, round 2: loss accounting against pymavlink's own mavloss.py, the
 source policy under the two bias injections (a second system repeating radials +3 degrees, a
-second system sending rotated position and yaw), tcpin with a silent client, liveness and the
-one-line errors. Real files, real sockets, real processes."""
+second system sending rotated position and yaw), tcpin with a silent and a hostile client beside
+the aircraft and its client cap, liveness and the one-line errors. Real files, real sockets,
+real processes."""
 
 from __future__ import annotations
 
@@ -239,7 +240,10 @@ def _wait_for(cond, timeout: float = 60.0) -> None:
         time.sleep(0.05)
 
 
-def test_a_silent_tcp_client_cannot_keep_the_aircraft_out():
+def test_a_silent_tcp_client_first_does_not_delay_the_aircraft():
+    """A client connects to tcpin before the aircraft and sends nothing; the aircraft then
+    flies a sortie on a second connection. Every message the simulator sent is accepted: the
+    two are served side by side, the silent one is not waited on."""
     import socket
 
     from vorcal_link import config
@@ -248,28 +252,123 @@ def test_a_silent_tcp_client_cannot_keep_the_aircraft_out():
     port = _free_port(socket.SOCK_STREAM)
     gw = Gateway(config.load(overrides={"orbit.circuits": 0.3}), f"tcpin:127.0.0.1:{port}")
     gw.start()
-    silent = None
+    silent = socket.create_connection(("127.0.0.1", port), timeout=5)
     try:
-        def listening() -> bool:
-            nonlocal silent
-            try:
-                silent = socket.create_connection(("127.0.0.1", port), timeout=1)
-            except OSError:
-                return False
-            return True
-
-        _wait_for(listening)  # the silent client: connects first, sends nothing, stays
+        _wait_for(lambda: gw.snapshot().link is not None and gw.snapshot().link.clients == 1)
         sim = subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"tcp:127.0.0.1:{port}",
                                 "--rate", "max", "--duration", "60"], stdout=subprocess.DEVNULL,
                                stderr=subprocess.PIPE, cwd=ROOT)
-        assert sim.wait(120) == 0, sim.stderr.read().decode()
-        _wait_for(lambda: gw.snapshot().messages > 4000)
-        dropped = gw._receiver.idle_clients_dropped
+        assert sim.wait(300) == 0
+        sent = int(re.search(r"sent (\d+) messages", sim.stderr.read().decode()).group(1))
+        _wait_for(lambda: gw.snapshot().link.accepted == sent, timeout=120)
+        st = gw.snapshot().link
     finally:
-        if silent is not None:
-            silent.close()
+        silent.close()
         gw.stop()
-    assert dropped == 1 and gw.error is None
+    assert st.rejects == {} and gw.error is None
+    assert st.clients_refused == 0
+
+
+def _collect(rx: link.MavlinkReceiver, into: list) -> int:
+    """Poll once, add what was accepted to ``into``, return how many there are now."""
+    into.extend(rx.poll(0.05))
+    return len(into)
+
+
+def _frames(tlog: Path) -> list[bytes]:
+    return [bytes(rec.raw) for rec in logs.open_log(tlog)]
+
+
+def test_two_tcp_clients_one_hostile_the_aircraft_loses_nothing(sortie_tlog):
+    """The aircraft's frames on one connection, a hostile client's on another at the same
+    time: garbage, frame starts that never finish (they would swallow the aircraft's bytes if
+    the two streams shared a parser), bad CRCs, another system's aircraft messages, the
+    aircraft's own id far in the future. Every aircraft frame is accepted and every hostile one
+    refused and counted by its reason."""
+    import socket
+
+    rng = random.Random(7)
+    port = _free_port(socket.SOCK_STREAM)
+    rx = link.MavlinkReceiver(link.open_mavlink(f"tcpin:127.0.0.1:{port}"))
+    frames = _frames(sortie_tlog)
+    other = MOD.MAVLink(None, srcSystem=2, srcComponent=1)
+    forger = MOD.MAVLink(None, srcSystem=1, srcComponent=1)
+    good = bytes(other.attitude_encode(1_300_000, 0.0, 0.0, 0.0, 0, 0, 0).pack(other))
+    hostile = [
+        bytes(rng.getrandbits(8) for _ in range(40)),  # noise
+        good[:9],  # a frame start that never finishes
+        good[:-1] + bytes([good[-1] ^ 0xFF]),  # bad CRC
+        good,  # another system's aircraft message (other_source)
+        bytes(forger.attitude_encode(1_200_000 + 86_400_000, 0.0, 0.0, 0.0, 0, 0, 0).pack(forger)),  # a day ahead
+    ]
+    accepted: list = []
+    aircraft = socket.create_connection(("127.0.0.1", port), timeout=5)
+    enemy = socket.create_connection(("127.0.0.1", port), timeout=5)
+    try:
+        aircraft.sendall(frames[0])
+        _wait_for(lambda: _collect(rx, accepted) > 0)  # the aircraft holds the lock
+        for i in range(1, len(frames), 50):
+            enemy.sendall(hostile[(i // 50) % len(hostile)])
+            aircraft.sendall(b"".join(frames[i:i + 50]))
+            accepted.extend(rx.poll(0.0))
+        aircraft.close()
+        enemy.close()
+        _wait_for(lambda: _collect(rx, accepted) >= 0 and not rx.stats().clients)  # both closed, all read
+        st = rx.stats()
+    finally:
+        rx.close()
+    assert len(accepted) == len(frames)
+    assert all(m.get_srcSystem() == 1 for _, m in accepted)
+    n = len(range(1, len(frames), 50))
+    assert st.rejects.get("other_source", 0) == len([i for i in range(n) if i % 5 == 3])
+    assert st.rejects.get("time_jump", 0) == len([i for i in range(n) if i % 5 == 4])
+    assert st.rejects.get("bad_crc_or_frame", 0) >= len([i for i in range(n) if i % 5 == 2])
+
+
+def test_tcpin_client_cap_idle_timeout_and_eviction():
+    """At the cap a newcomer is refused and counted while the others are fresh; it takes the
+    place of one silent for ``tcp_evict_s``; a client with nothing accepted for ``tcp_idle_s``
+    is closed."""
+    import socket
+    import time
+
+    hb = MOD.MAVLink(None, srcSystem=1, srcComponent=1)
+    beat = bytes(hb.heartbeat_encode(1, 3, 0, 0, 4).pack(hb))
+
+    def closed_by_server(sk: socket.socket) -> bool:
+        sk.settimeout(0.05)
+        try:
+            return sk.recv(1) == b""
+        except TimeoutError:
+            return False
+        except OSError:
+            return True
+
+    port = _free_port(socket.SOCK_STREAM)
+    rx = link.MavlinkReceiver(link.open_mavlink(f"tcpin:127.0.0.1:{port}"), max_clients=2, tcp_evict_s=3600,
+                              tcp_idle_s=3600)
+    socks = [socket.create_connection(("127.0.0.1", port), timeout=5) for _ in range(2)]
+    try:
+        _wait_for(lambda: rx.poll(0.05) == [] and rx.stats().clients == 2)
+        socks.append(socket.create_connection(("127.0.0.1", port), timeout=5))
+        _wait_for(lambda: rx.poll(0.05) == [] and rx.stats().clients_refused == 1)
+        assert closed_by_server(socks[2]) and rx.stats().clients == 2
+        rx.tcp_evict_s = 0.2  # the two are silent: the next newcomer evicts one
+        time.sleep(0.3)
+        socks.append(socket.create_connection(("127.0.0.1", port), timeout=5))
+        socks[3].sendall(beat)
+        got: list = []
+        _wait_for(lambda: _collect(rx, got) > 0)
+        st = rx.stats()
+        assert st.idle_clients_dropped == 1 and st.clients == 2 and st.clients_refused == 1
+        assert closed_by_server(socks[0]) and not closed_by_server(socks[3])
+        rx.tcp_idle_s = 0.2  # now everyone silent is closed, the newcomer too
+        _wait_for(lambda: rx.poll(0.05) == [] and rx.stats().clients == 0)
+        assert rx.stats().idle_clients_dropped == 3
+    finally:
+        for sk in socks:
+            sk.close()
+        rx.close()
 
 
 def test_live_port_in_use_stale_heartbeat_and_idle_exit():

@@ -14,6 +14,7 @@ import errno
 import hashlib
 import re
 import select
+import selectors
 import socket
 import time
 from collections import deque
@@ -416,6 +417,18 @@ class LinkStats:
     source: str = "-"  # the aircraft locked on (source policy)
     other_sources: dict[tuple[int, int], int] = field(default_factory=dict)  # aircraft messages refused, by source
     clock_rebases: int = 0  # confirmed time-base moves (restarts and jumps) of any sender
+    clients: int = 0  # tcpin: clients connected now
+    clients_refused: int = 0  # tcpin: connections closed at once (the client cap was reached)
+    idle_clients_dropped: int = 0  # tcpin: clients closed for sending nothing accepted
+
+
+@dataclass
+class _TcpClient:
+    """One connection to a tcpin link: its own parser, so clients' byte streams never mix."""
+
+    sock: socket.socket
+    mav: Any
+    last_ok: float  # monotonic time of its last accepted message (connect time before the first)
 
 
 def _classify_bad_data(msg: Any, signing: Any) -> str:
@@ -436,6 +449,11 @@ def _classify_bad_data(msg: Any, signing: Any) -> str:
     return "bad_crc_or_frame"
 
 
+TCP_MAX_CLIENTS = 8
+TCP_IDLE_S = 30.0
+TCP_EVICT_S = 3.0
+
+
 class MavlinkReceiver:
     """Read, decode, authenticate and validate messages from a mavutil connection.
 
@@ -443,6 +461,13 @@ class MavlinkReceiver:
     links, the log's timestamp for tlogs); everything else is counted in ``rejects``. It never
     raises on bad input. A TCP client link that drops is reconnected from poll(), at most once
     per ``reconnect_interval_s``, without blocking for longer than the poll timeout allows.
+
+    A ``tcpin`` link serves up to ``max_clients`` clients at once, each with its own parser;
+    all of them go through the same validation and source policy, so which client carries the
+    aircraft does not matter and a client that sends nothing delays no one. A client with no
+    accepted message for ``tcp_idle_s`` is closed; when the cap is reached, a newcomer takes
+    the place of the longest-silent client if that one has been silent ``tcp_evict_s``, and is
+    refused (counted) otherwise. "Silent" means no *accepted* message: garbage keeps no slot.
     """
 
     def __init__(
@@ -456,7 +481,9 @@ class MavlinkReceiver:
         max_batch: int = 20000,
         clock: Callable[[], float] = time.time,
         source: SourcePolicy | None = None,
-        tcp_idle_s: float = 3.0,
+        tcp_idle_s: float = TCP_IDLE_S,
+        tcp_evict_s: float = TCP_EVICT_S,
+        max_clients: int = TCP_MAX_CLIENTS,
     ) -> None:
         dialect.load()
         from pymavlink import mavutil
@@ -473,14 +500,22 @@ class MavlinkReceiver:
         self.source = SourcePolicy() if source is None else source
         self.reconnects = 0
         self.tcp_idle_s = tcp_idle_s
+        self.tcp_evict_s = tcp_evict_s
+        self.max_clients = max_clients
         self.idle_clients_dropped = 0
-        self._tcp_last_data = 0.0
+        self.clients_refused = 0
+        self._clients: dict[int, _TcpClient] = {}  # tcpin: by file descriptor
+        self._selector: selectors.BaseSelector | None = None
         self.io_errors = 0
         self.eof = False
         self._is_udp = isinstance(conn, mavutil.mavudp)
         self._is_tcp = isinstance(conn, mavutil.mavtcp)
         self._is_tcpin = isinstance(conn, mavutil.mavtcpin)
         self._is_file = isinstance(conn, mavutil.mavlogfile)
+        if self._is_tcpin:
+            conn.listen.listen(max_clients)  # pymavlink's backlog of 1 would turn clients away
+            self._selector = selectors.DefaultSelector()
+            self._selector.register(conn.listen, selectors.EVENT_READ)
         self._next_reconnect = 0.0
         self._deadline = 0.0
         self._now = 0.0
@@ -536,6 +571,9 @@ class MavlinkReceiver:
             source=self.source.describe(),
             other_sources=dict(self.source.others),
             clock_rebases=self.validator.restarts + self.validator.jumps,
+            clients=len(self._clients),
+            clients_refused=self.clients_refused,
+            idle_clients_dropped=self.idle_clients_dropped,
         )
 
     @property
@@ -545,11 +583,18 @@ class MavlinkReceiver:
 
     @property
     def connected(self) -> bool:
-        if self._is_tcp or self._is_tcpin:
+        if self._is_tcpin:
+            return bool(self._clients)
+        if self._is_tcp:
             return getattr(self.conn, "port", None) is not None
         return not self.eof
 
     def close(self) -> None:
+        for fd in list(self._clients):
+            self._drop_client(fd)
+        if self._selector is not None:
+            self._selector.close()
+            self._selector = None
         try:
             self.conn.close()
         except Exception:
@@ -560,6 +605,9 @@ class MavlinkReceiver:
     def _drain(self, out: list[tuple[float, Any]]) -> None:
         if self._is_file:
             self._drain_file(out)
+            return
+        if self._is_tcpin:
+            self._drain_tcpin(out)
             return
         budget = self.max_batch
         while budget > 0:
@@ -605,8 +653,6 @@ class MavlinkReceiver:
             return bytes(data) if data else b""
         if self._is_tcp:
             return self._read_tcp_client()
-        if self._is_tcpin:
-            return self._read_tcp_server()
         try:
             data = conn.recv(65536)
         except OSError:
@@ -631,48 +677,100 @@ class MavlinkReceiver:
             self._drop_tcp()
         return data
 
-    def _read_tcp_server(self) -> bytes:
-        """One client at a time (one byte stream for the parser); a client silent for
-        ``tcp_idle_s`` while another waits to connect is dropped for it, so a connection that
-        sends nothing cannot keep the aircraft out."""
-        conn = self.conn
-        if conn.port is not None and time.monotonic() - self._tcp_last_data > self.tcp_idle_s:
-            try:
-                waiting = bool(select.select([conn.listen], [], [], 0)[0])
-            except (OSError, ValueError):
-                waiting = False
-            if waiting:
+    def _drain_tcpin(self, out: list[tuple[float, Any]]) -> None:
+        """Accept whoever waits, then read every client until none has bytes left (or the
+        batch budget is spent), each through its own parser; close the idle ones."""
+        self._accept_clients()
+        budget = self.max_batch
+        while budget > 0:
+            got = False
+            for fd, client in list(self._clients.items()):
+                try:
+                    data = client.sock.recv(65536)
+                except BlockingIOError:
+                    continue
+                except OSError:
+                    data = b""
+                if not data:  # the client left (or its socket failed)
+                    self._drop_client(fd)
+                    continue
+                got, budget = True, budget - 1
+                t = self._now = self.clock()
+                try:
+                    msgs = client.mav.parse_buffer(data) or []
+                except Exception:
+                    self.rejects.reject("bad_crc_or_frame")
+                    _reset_mav(client.mav)
+                    continue
+                for m in msgs:
+                    if self._handle(t, m, out):
+                        client.last_ok = time.monotonic()
+            if not got:
+                break
+        now = time.monotonic()
+        for fd, client in list(self._clients.items()):
+            if now - client.last_ok > self.tcp_idle_s:
                 self.idle_clients_dropped += 1
-                conn.port.close()
-                conn.port = None
-                conn.fd = conn.listen.fileno()
-        if conn.port is None:
+                self._drop_client(fd)
+
+    def _accept_clients(self) -> None:
+        while True:
             try:
-                sock, _addr = conn.listen.accept()
+                sock, _addr = self.conn.listen.accept()
+            except (BlockingIOError, InterruptedError):
+                return
             except OSError:
-                return b""
+                self.io_errors += 1
+                return
+            if len(self._clients) >= self.max_clients and not self._evict_silent():
+                self.clients_refused += 1
+                sock.close()
+                continue
             sock.setblocking(False)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            conn.port = sock
-            conn.fd = sock.fileno()
-            self._tcp_last_data = time.monotonic()
-            self._reset_parser()
-        try:
-            data = conn.port.recv(65536)
-        except BlockingIOError:
-            return b""
-        except OSError:
-            data = b""
-        if data:
-            self._tcp_last_data = time.monotonic()
-        if not data:
+            client = _TcpClient(sock, self._client_parser(), time.monotonic())
+            self._clients[sock.fileno()] = client
+            if self._selector is not None:
+                self._selector.register(sock, selectors.EVENT_READ)
+            self.conn.port, self.conn.fd = sock, sock.fileno()  # what the link writes to: the newest client
+
+    def _evict_silent(self) -> bool:
+        """Close the longest-silent client to make room, if it has been silent long enough."""
+        fd, client = min(self._clients.items(), key=lambda kv: kv[1].last_ok)
+        if time.monotonic() - client.last_ok < self.tcp_evict_s:
+            return False
+        self.idle_clients_dropped += 1
+        self._drop_client(fd)
+        return True
+
+    def _client_parser(self) -> Any:
+        """A parser like the connection's own: same dialect and ids, the same signing state
+        (one replay window for the whole link, whichever client a packet comes by)."""
+        mav = self.conn.mav
+        parser = type(mav)(None, srcSystem=mav.srcSystem, srcComponent=mav.srcComponent)
+        parser.robust_parsing = mav.robust_parsing
+        parser.signing = mav.signing
+        if mav.signing.secret_key is not None:
+            _harden_signature_check(parser)
+        return parser
+
+    def _drop_client(self, fd: int) -> None:
+        client = self._clients.pop(fd, None)
+        if client is None:
+            return
+        if self._selector is not None:
             try:
-                conn.port.close()
-            finally:
-                conn.port = None
-                conn.fd = conn.listen.fileno()
-            self._reset_parser()
-        return data
+                self._selector.unregister(client.sock)
+            except (KeyError, ValueError):
+                pass
+        try:
+            client.sock.close()
+        except OSError:
+            pass
+        if self.conn.port is client.sock:
+            rest = next(iter(self._clients.values()), None)
+            self.conn.port = None if rest is None else rest.sock
+            self.conn.fd = self.conn.listen.fileno() if rest is None else rest.sock.fileno()
 
     def _drop_tcp(self) -> None:
         conn = self.conn
@@ -703,6 +801,13 @@ class MavlinkReceiver:
         self.reconnects += 1
 
     def _wait(self, remaining: float) -> None:
+        if self._selector is not None:  # tcpin: the listening socket and every client
+            try:
+                self._selector.select(min(remaining, self._next_idle_check()))
+            except (OSError, ValueError):
+                self.io_errors += 1
+                time.sleep(min(remaining, 0.01))
+            return
         sock = self._wait_object()
         if sock is None:
             if self._is_tcp:  # disconnected: sleep until the next reconnect attempt is due
@@ -721,12 +826,18 @@ class MavlinkReceiver:
                 self.io_errors += 1
                 time.sleep(min(remaining, 0.01))
 
+    def _next_idle_check(self) -> float:
+        """Seconds until the first client would be idle for ``tcp_idle_s`` (so a select
+        wakes up to close it)."""
+        if not self._clients:
+            return 1.0
+        oldest = min(c.last_ok for c in self._clients.values())
+        return max(0.01, oldest + self.tcp_idle_s - time.monotonic())
+
     def _wait_object(self) -> Any:
         conn = self.conn
         if self._is_tcp:
             return conn.port
-        if self._is_tcpin:
-            return conn.port if conn.port is not None else conn.listen
         if self._is_udp:
             return conn.port
         fd = getattr(conn, "fd", None)
@@ -734,30 +845,27 @@ class MavlinkReceiver:
 
     def _reset_parser(self) -> None:
         mav = getattr(self.conn, "mav", None)
-        if mav is None:
-            return
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = 8  # HEADER_LEN_V1 + 2, pymavlink's initial value
-        mav.have_prefix_error = False
+        if mav is not None:
+            _reset_mav(mav)
 
     # -- per message ----------------------------------------------------------------------
 
-    def _handle(self, t: float, m: Any, out: list[tuple[float, Any]]) -> None:
+    def _handle(self, t: float, m: Any, out: list[tuple[float, Any]]) -> bool:
+        """Count, validate and (if accepted) queue one decoded message; True if accepted."""
         mtype = m.get_type()
         if mtype == "BAD_DATA":
             self.rejects.reject(_classify_bad_data(m, self.conn.mav.signing))
-            return
+            return False
         if mtype.startswith("UNKNOWN_"):
             self.rejects.reject("unknown_id")
-            return
+            return False
         # the outer frame's sequence, for a wrapped one
         self.loss.add((m.get_srcSystem(), m.get_srcComponent()), m.get_seq(), bytes(m.get_msgbuf()))
         if mtype == asv_sdr.WRAPPER and m.message_type == asv_sdr.WRAP_MESSAGE_TYPE:
             inner = asv_sdr.unwrap(m, self._inner_mav)
             if inner is None:
                 self.rejects.reject("bad_crc_or_frame")
-                return
+                return False
             m, mtype = inner, inner.get_type()
         if self.check_fields:
             try:
@@ -766,7 +874,7 @@ class MavlinkReceiver:
                 reason = "bad_crc_or_frame"
             if reason is not None:
                 self.rejects.reject(reason)
-                return
+                return False
         self.rejects.accept(mtype)
         self._count_rate(mtype, t)
         lock = self.source.lock
@@ -779,6 +887,7 @@ class MavlinkReceiver:
                 pass
         if self.types is None or mtype in self.types:
             out.append((t, m))
+        return True
 
     def _count_rate(self, mtype: str, t: float) -> None:
         times = self._times.get(mtype)
@@ -792,3 +901,11 @@ class MavlinkReceiver:
         horizon = now - self.rate_window_s
         while times and times[0] < horizon:
             times.popleft()
+
+
+def _reset_mav(mav: Any) -> None:
+    """Empty a pymavlink parser's buffer (after damage, or for a new byte stream)."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = 8  # HEADER_LEN_V1 + 2, pymavlink's initial value
+    mav.have_prefix_error = False

@@ -84,6 +84,8 @@ def status_line(gw: Gateway) -> str:
         if snap.link.other_sources:  # someone else sends aircraft messages: say who, every time
             others = ",".join(f"{s}:{c}({n})" for (s, c), n in snap.link.other_sources.items())
             parts.append(f"OTHER-SOURCES={others}")
+        if snap.link.clients_refused:  # tcpin at its client cap: someone was turned away
+            parts.append(f"TCP-REFUSED={snap.link.clients_refused}")
         if snap.link.heartbeat_age_s is not None and snap.link.heartbeat_age_s > STALE_HEARTBEAT_S:
             parts.append(f"HEARTBEAT-STALE={snap.link.heartbeat_age_s:.0f}s")
     if snap.gnss:
