@@ -54,6 +54,9 @@ SUMMARIES = {
 
 ALL = "*"
 
+DRAWS = {"covariance", "montecarlo", "paper", "beyond", "process", "reduce", "history"}
+"""Commands that write PNG plots: a plotting process starts with them (vorcal_link.plotworker)."""
+
 
 def _module(name: str):
     return importlib.import_module(f"vorcal_link.commands.{COMMANDS[name]}")
@@ -87,23 +90,50 @@ def command_in(argv: list[str]) -> str | None:
     return first if first in COMMANDS else None
 
 
+def start_plots(command: str | None, argv: list[str]) -> bool:
+    """Fork the plotting process for a command that draws, so it imports matplotlib while the
+    command computes (not for --help)."""
+    if command not in DRAWS or "-h" in argv or "--help" in argv:
+        return False
+    from . import plotworker
+
+    return plotworker.start((f"vorcal_link.commands.{COMMANDS[command]}",))
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    parser = build_parser(command_in(argv))
-    args = parser.parse_args(argv)
-    if not getattr(args, "run", None):
-        parser.print_help()
-        return 2
+    command = command_in(argv)
+    plots = start_plots(command, argv)
     try:
-        return int(args.run(args) or 0)
-    except VorcalError as exc:
-        print(f"vorcal {args.command}: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print(f"vorcal {args.command}: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:
-        return 0
+        try:
+            parser = build_parser(command)
+            args = parser.parse_args(argv)
+        except KeyboardInterrupt:  # while the command's modules import
+            print(f"vorcal {command or ''}: interrupted".replace(" :", ":"), file=sys.stderr)
+            return 130
+        if not getattr(args, "run", None):
+            parser.print_help()
+            return 2
+        try:
+            code = int(args.run(args) or 0)
+            if plots:
+                from . import plotworker
+
+                plotworker.finish()
+            return code
+        except VorcalError as exc:
+            print(f"vorcal {args.command}: error: {exc}", file=sys.stderr)
+            return exc.exit_code
+        except KeyboardInterrupt:
+            print(f"vorcal {args.command}: interrupted", file=sys.stderr)
+            return 130
+        except BrokenPipeError:
+            return 0
+    finally:
+        if plots:
+            from . import plotworker
+
+            plotworker.stop()
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import calibration, report
+from . import calibration, plotworker, report
 from .filters import label as filter_label
 from .pipeline import Pipeline
 
@@ -81,7 +81,9 @@ def write_report(pipeline: Pipeline, out: Path, smoothed: bool = True, extra: di
         report.write_csv(out / f"profile_{name}.csv", f["profile"])
         if "profile_smoothed" in f:
             report.write_csv(out / f"profile_{name}_smoothed.csv", f["profile_smoothed"])
-        plot_profile(name, f, pipeline.s, out / f"profile_{name}.png")
+        shown = {k: f[k] for k in ("profile", "profile_smoothed") if k in f}
+        plotworker.draw(plot_profile, name, shown, pipeline.s.calibration.alignment_tol_deg,
+                        path=out / f"profile_{name}.png")
     path = out / "summary.md"
     path.write_text(markdown(doc))
     return path
@@ -178,8 +180,9 @@ def model_sentence(model: str, treatment: str) -> str:
             f"drop as `{treatment}`.")
 
 
-def plot_profile(name: str, f: dict, s, path: Path) -> None:
-    """Error against bearing with its sigma band, filtered and smoothed, and the tolerances."""
+def plot_profile(name: str, f: dict, tol: float, path: Path) -> None:
+    """Error against bearing with its sigma band, filtered and smoothed (``f``'s profile tables),
+    and the alignment tolerance ``tol`` (deg)."""
     plt = report.pyplot()
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for key, style in (("profile", "o-"), ("profile_smoothed", "s--")):
@@ -190,7 +193,6 @@ def plot_profile(name: str, f: dict, s, path: Path) -> None:
         label = "filtered" if key == "profile" else "smoothed (RTS)"
         ax.plot(b, e, style, ms=3, label=label)
         ax.fill_between(b, e - sg, e + sg, alpha=0.2)
-    tol = s.calibration.alignment_tol_deg
     ax.axhline(tol, color="r", lw=0.8, ls=":", label=f"alignment ±{tol:g}°")
     ax.axhline(-tol, color="r", lw=0.8, ls=":")
     ax.set(xlim=(0, 360), xlabel="bearing from station (deg, true)", ylabel="VOR error (deg)",

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import report
+from .. import plotworker, report
 from . import common
 
 HELP = "beyond the paper: sigma_cal with a second surveyed target, GNSS grades, spoofing and outages"
@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     s = common.scenario_from(args)
     rows = beyond.run(s, progress=common.status)
     out = common.out_dir(args.out, DEFAULT_OUT)
-    figure(rows, out / "sigma_cal.png")
+    plotworker.draw(figure, rows, path=out / "sigma_cal.png")
     numbers = {"filter_model": s.filter.model, "truth_model": s.truth.model, "circuits": list(beyond.CIRCUITS),
                "cases": [{k: v for k, v in r.items() if not isinstance(v, np.ndarray)} for r in rows]}
     report.write_json(out / "numbers.json", numbers)

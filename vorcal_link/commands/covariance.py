@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from .. import analysis, report
+from .. import analysis, plotworker, report
 from ..filters import label as filter_label
 from ..filters import treatment_summary
 from . import common
@@ -91,29 +91,31 @@ def format_summary(rows: list[dict], markdown: bool = False) -> str:
 
 
 def write_outputs(results: dict[str, analysis.FilterResult], out) -> None:
-    for name, r in results.items():
-        columns = {k: v for k, v in result_arrays(r).items() if k != "states"}
-        report.write_csv(out / f"covariance_{name}.csv", columns)
-    plot_covariance(results, out / "covariance.png")
+    """A CSV per filter and the PNG (drawn by the plotting process, from the CSV's columns)."""
+    columns = {name: {k: v for k, v in result_arrays(r).items() if k != "states"} for name, r in results.items()}
+    for name, c in columns.items():
+        report.write_csv(out / f"covariance_{name}.csv", c)
+    plotworker.draw(plot_covariance, columns, path=out / "covariance.png")
 
 
-def plot_covariance(results: dict[str, analysis.FilterResult], path) -> None:
-    """sigma of position N/E (true) and calibration sigma, against time and against bearing."""
+def plot_covariance(columns: dict[str, dict[str, np.ndarray]], path) -> None:
+    """sigma of position N/E (true) and calibration sigma, against time and against bearing;
+    ``columns`` are each filter's :func:`result_arrays`."""
     plt = report.pyplot()
     fig, ax = plt.subplots(3, 1, figsize=(9, 10))
-    for name, r in results.items():
-        tn, te = r.position_sigma("true")
-        ax[0].semilogy(r.t, tn, label=f"{name}: north")
-        ax[0].semilogy(r.t, te, "--", label=f"{name}: east")
-        ax[1].plot(r.t, r.cal_sigma_true_post_deg, label=f"{name}: true")
-        ax[1].plot(r.t, r.cal_sigma_post_deg, ":", label=f"{name}: claimed")
-        m = r.measured
-        ax[2].plot(r.bearing_deg[m], r.cal_sigma_true_prior_deg[m], "x", label=f"{name}: before update")
-        ax[2].plot(r.bearing_deg[m], r.cal_sigma_true_post_deg[m], "o", mfc="none", label=f"{name}: after update")
+    for name, r in columns.items():
+        t = r["t_s"]
+        ax[0].semilogy(t, r["sigma_north_true_m"], label=f"{name}: north")
+        ax[0].semilogy(t, r["sigma_east_true_m"], "--", label=f"{name}: east")
+        ax[1].plot(t, r["cal_sigma_true_post_deg"], label=f"{name}: true")
+        ax[1].plot(t, r["cal_sigma_post_deg"], ":", label=f"{name}: claimed")
+        m, b = r["measured"], r["bearing_deg"]
+        ax[2].plot(b[m], r["cal_sigma_true_prior_deg"][m], "x", label=f"{name}: before update")
+        ax[2].plot(b[m], r["cal_sigma_true_post_deg"][m], "o", mfc="none", label=f"{name}: after update")
     ax[0].set(xlabel="time (s)", ylabel="position sigma (m)", title="Position error sigma (true)")
     ax[1].set(xlabel="time (s)", ylabel="calibration sigma (deg)", ylim=(0, None))
     # the first prior (3 km position sigma) is off the scale; show the orbit's range
-    top = 1.3 * max(np.percentile(r.cal_sigma_true_prior_deg[r.measured], 95) for r in results.values())
+    top = 1.3 * max(np.percentile(r["cal_sigma_true_prior_deg"][r["measured"]], 95) for r in columns.values())
     ax[2].set(xlabel="bearing from station (deg)", ylabel="calibration sigma (deg)", xlim=(0, 360), ylim=(0, top))
     for a in ax:
         a.grid(True, alpha=0.3)

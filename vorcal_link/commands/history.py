@@ -6,7 +6,7 @@ import argparse
 from datetime import UTC, datetime
 from pathlib import Path
 
-from .. import report
+from .. import plotworker, report
 from ..errors import UsageError
 from . import common
 
@@ -117,7 +117,8 @@ def show_trend(db, path: Path, ident: str, args: argparse.Namespace) -> int:
         raise UsageError(f"--filter {name}: not stored for {ident} (stored: {', '.join(sorted(names))})")
     rows = history.trend(db, ident, name)
     out = common.out_dir(args.out, f"history-{ident}")
-    png = plot_trend(ident, name, rows, out / f"history_{ident}_{name}.png")
+    png = out / f"history_{ident}_{name}.png"
+    plotworker.draw(plot_trend, ident, name, rows, path=png)
     if args.json:
         print(report.dumps({
             "db": str(path), "station": ident, "filter": name, "png": str(png),

@@ -8,7 +8,7 @@ from typing import TextIO
 
 import numpy as np
 
-from .. import analysis, report
+from .. import analysis, plotworker, report
 from ..errors import UsageError
 from ..filters import label as filter_label
 from ..filters import treatment_summary
@@ -163,32 +163,44 @@ def format_summary(rows: list[dict], runs: int, truth: str, markdown: bool = Fal
 
 
 def write_outputs(results, out) -> None:
+    """A CSV per filter and the PNG (drawn by the plotting process)."""
     for name, r in results.items():
         report.write_csv(out / f"montecarlo_{name}.csv", result_arrays(r))
-    plot_montecarlo(results, out / "montecarlo.png")
+    plotworker.draw(plot_montecarlo, plot_inputs(results), path=out / "montecarlo.png")
 
 
-def plot_montecarlo(results, path) -> None:
+PLOTTED = ("circuits", "bearing_deg", "cov_true_prior_deg", "cov_true_post_deg", "cov_claimed_post_deg",
+           "std_prior_deg", "std_post_deg", "std_post_kept_deg")
+
+
+def plot_inputs(results) -> dict[str, dict]:
+    """What :func:`plot_montecarlo` draws of each McResult: per-epoch statistics, not the runs."""
+    return {name: {**{k: getattr(r, k) for k in PLOTTED}, "runs": r.runs, "truth": r.truth,
+                   "diverged": int(r.diverged.sum())} for name, r in results.items()}
+
+
+def plot_montecarlo(results: dict[str, dict], path) -> None:
     """The paper's Fig. 8: MC sigma of the calibration error by bearing (x before, o after the
-    update) against the covariance sigma (lines: true, dotted: claimed), one panel per filter."""
+    update) against the covariance sigma (lines: true, dotted: claimed), one panel per filter.
+    ``results`` are :func:`plot_inputs`."""
     plt = report.pyplot()
     fig, axes = plt.subplots(len(results), 1, figsize=(9, 3.2 * len(results)), squeeze=False)
     for ax, (name, r) in zip(axes[:, 0], results.items(), strict=True):
-        x = 360.0 * r.circuits
-        ax.plot(x, r.cov_true_prior_deg, "-", color="C0", lw=1, label="covariance, before update")
-        ax.plot(x, r.cov_true_post_deg, "-", color="C1", lw=1, label="covariance, after update")
-        ax.plot(x, r.cov_claimed_post_deg, ":", color="C1", lw=1, label="claimed by the filter, after")
-        ax.plot(x, r.std_prior_deg, "x", color="C0", label="Monte Carlo, before update")
-        ax.plot(x, r.std_post_deg, "o", mfc="none", color="C1", label="Monte Carlo, after update")
-        lost = int(r.diverged.sum())
-        title = f"{filter_label(name)} filter, {r.runs} runs, {r.truth} truth"
+        x = 360.0 * r["circuits"]
+        ax.plot(x, r["cov_true_prior_deg"], "-", color="C0", lw=1, label="covariance, before update")
+        ax.plot(x, r["cov_true_post_deg"], "-", color="C1", lw=1, label="covariance, after update")
+        ax.plot(x, r["cov_claimed_post_deg"], ":", color="C1", lw=1, label="claimed by the filter, after")
+        ax.plot(x, r["std_prior_deg"], "x", color="C0", label="Monte Carlo, before update")
+        ax.plot(x, r["std_post_deg"], "o", mfc="none", color="C1", label="Monte Carlo, after update")
+        lost = r["diverged"]
+        title = f"{filter_label(name)} filter, {r['runs']} runs, {r['truth']} truth"
         if lost:
-            ax.plot(x, r.std_post_kept_deg, "s", mfc="none", ms=4, color="C2",
+            ax.plot(x, r["std_post_kept_deg"], "s", mfc="none", ms=4, color="C2",
                     label=f"Monte Carlo, after, without the {lost} diverged")
             title += f" ({lost} diverged: their sigma may be off the scale)"
-        shown = r.std_post_kept_deg if lost else r.std_prior_deg
-        top = 1.3 * max(np.percentile(r.cov_true_prior_deg, 90), np.nanpercentile(shown, 90))
-        ticks, labels = compass_ticks(r.bearing_deg, x)
+        shown = r["std_post_kept_deg"] if lost else r["std_prior_deg"]
+        top = 1.3 * max(np.percentile(r["cov_true_prior_deg"], 90), np.nanpercentile(shown, 90))
+        ticks, labels = compass_ticks(r["bearing_deg"], x)
         ax.set_xticks(ticks, labels)
         ax.set(ylabel="sigma (deg)", ylim=(0, top), xlim=(0, max(x[-1], 90.0)), title=title)
         ax.grid(True, alpha=0.3)

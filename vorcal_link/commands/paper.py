@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import report
+from .. import plotworker, report
 from . import common
 
 HELP = "reproduce the paper's figures and claims: Markdown report, PNG figures and numbers.json"
@@ -713,15 +713,16 @@ def _undone(n: dict[str, Any]) -> str:
 def write_figures(n: dict[str, Any], arrays: dict[str, Any], out: Path) -> None:
     folder = out / "figures"
     folder.mkdir(parents=True, exist_ok=True)
-    plot_fig6(arrays["nominal"], folder / FIGURES["fig6"])
-    plot_fig7(arrays["nominal"], folder / FIGURES["fig7"])
-    from .montecarlo import plot_montecarlo
+    plotworker.draw(plot_fig6, arrays["nominal"], path=folder / FIGURES["fig6"])
+    plotworker.draw(plot_fig7, arrays["nominal"], path=folder / FIGURES["fig7"])
+    from .montecarlo import plot_inputs, plot_montecarlo
 
-    plot_montecarlo(arrays["montecarlo"]["linear"], folder / FIGURES["fig8"])
-    plot_fig9(n, folder / FIGURES["fig9"])
-    plot_heading(n, arrays, folder / FIGURES["heading"])
-    plot_outage(arrays["outage"], folder / FIGURES["outage"])
-    plot_reduced(n, folder / FIGURES["reduced"])
+    plotworker.draw(plot_montecarlo, plot_inputs(arrays["montecarlo"]["linear"]), path=folder / FIGURES["fig8"])
+    plotworker.draw(plot_fig9, n, path=folder / FIGURES["fig9"])
+    heading = {k: arrays[k] for k in ("nominal", "earth_rate_zero", "regime") if k in arrays}
+    plotworker.draw(plot_heading, n, heading, path=folder / FIGURES["heading"])
+    plotworker.draw(plot_outage, arrays["outage"], path=folder / FIGURES["outage"])
+    plotworker.draw(plot_reduced, n, path=folder / FIGURES["reduced"])
 
 
 def plot_fig6(a: dict[str, Any], path: Path) -> None:

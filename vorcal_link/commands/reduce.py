@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import analysis, config, reduction, report
+from .. import analysis, config, plotworker, reduction, report
 from ..errors import UsageError
 from ..filters import DESIGNS, INS, TREATMENTS, label
 from . import common
@@ -163,6 +163,24 @@ def _save_pick(r: dict[str, Any], tuned: bool, key) -> reduction.Candidate:
     return r["ranked"][0]
 
 
+def plot_picks(t: np.ndarray, curves: list[tuple[str, bool, np.ndarray, np.ndarray]], span: tuple[float, float],
+               window: str, top: float, title: str, path: Path) -> None:
+    """sigma_cal against time, true and claimed, of each (label, is_full, true, claimed) curve,
+    the ranking window shaded."""
+    plt = report.pyplot()
+    fig, ax = plt.subplots(figsize=(9, 6.5))
+    for what, is_full, true, claimed in curves:
+        line, = ax.plot(t, true, lw=2 if is_full else 1.2, label=f"{what}: true")
+        ax.plot(t, claimed, ":", color=line.get_color(), label=f"{what}: claimed")
+    ax.axvspan(span[0], span[1], color="0.9", zorder=0, label=f"ranking window ({window})")
+    ax.set(xlabel="time (s)", ylabel="calibration sigma (deg)", ylim=(0, top), title=title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.12))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def _plot_and_check(s, traj, iv, ref, r: dict[str, Any], k: int, path: Path, window: str) -> float:
     """sigma_cal against time of the best ``k`` picks and the filter with every state, from the
     step-by-step analysis; returns its largest relative difference from the batched numbers at
@@ -177,24 +195,16 @@ def _plot_and_check(s, traj, iv, ref, r: dict[str, Any], k: int, path: Path, win
         diff = max(diff, float(np.max(np.abs(step / c.true_post - 1))))
     if k == 0:
         return diff
-    plt = report.pyplot()
-    fig, ax = plt.subplots(figsize=(9, 6.5))
+    curves = []
     for c, d in zip([ref] + picks, designs, strict=True):
         a = res[d.name]
         what = label(full.name) if d is full else f"{d.name} {_describe(c)}"
-        line, = ax.plot(a.t, a.cal_sigma_true_post_deg, lw=2 if d is full else 1.2, label=f"{what}: true")
-        ax.plot(a.t, a.cal_sigma_post_deg, ":", color=line.get_color(), label=f"{what}: claimed")
+        curves.append((what, d is full, a.cal_sigma_true_post_deg, a.cal_sigma_post_deg))
     w, _ = reduction.ranking_window(iv)
     t_w = traj.t[iv.epochs[w]]
-    ax.axvspan(t_w[0], t_w[-1], color="0.9", zorder=0, label=f"ranking window ({window})")
     top = 1.5 * max(float(np.max(c.true_post[1:])) for c in [ref] + picks)
-    ax.set(xlabel="time (s)", ylabel="calibration sigma (deg)", ylim=(0, top),
-           title=f"Best {picks[0].n}-state filters against the {label(full.name)} filter (true against the full truth)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.12))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    title = f"Best {picks[0].n}-state filters against the {label(full.name)} filter (true against the full truth)"
+    plotworker.draw(plot_picks, traj.t, curves, (t_w[0], t_w[-1]), window, top, title, path=path)
     return diff
 
 

@@ -1,0 +1,149 @@
+"""The plotting process: PNGs it draws are real, a failed draw is one line and exit 2, and it
+never outlives the command (normal end, failure, SIGINT, SIGTERM, SIGKILL)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from vorcal_link import plotworker
+from vorcal_link.commands import covariance, montecarlo
+
+ROOT = Path(__file__).resolve().parents[1]
+LINUX = sys.platform.startswith("linux")
+
+
+def columns(n: int = 200) -> dict[str, dict[str, np.ndarray]]:
+    """Curves shaped like :func:`covariance.result_arrays` for two filters."""
+    t = np.arange(n, dtype=float)
+    sigma = 3000.0 * np.exp(-t / 40) + 5
+    measured = (np.arange(n) % 30) == 0
+    return {name: {"t_s": t, "bearing_deg": (2 * t) % 360, "measured": measured,
+                   "cal_sigma_prior_deg": k * sigma / 1e3, "cal_sigma_post_deg": k * sigma / 2e3,
+                   "cal_sigma_true_prior_deg": k * sigma / 1e3, "cal_sigma_true_post_deg": k * sigma / 2e3,
+                   "sigma_north_m": sigma, "sigma_east_m": sigma, "sigma_north_true_m": sigma,
+                   "sigma_east_true_m": k * sigma}
+            for name, k in (("20", 1.0), ("10", 1.3))}
+
+
+def fail(path: Path) -> None:
+    raise RuntimeError("no data to draw\nsecond line")
+
+
+def worker_pid() -> int:
+    assert plotworker._worker is not None
+    return plotworker._worker.process.pid
+
+
+@pytest.mark.skipif(not plotworker.can_fork(), reason="no safe fork here")
+def test_worker_draws_valid_pngs_of_the_figure_size(tmp_path):
+    assert plotworker.start()
+    pid = worker_pid()
+    assert pid != os.getpid()
+    a, b = tmp_path / "covariance.png", tmp_path / "montecarlo.png"
+    plotworker.draw(covariance.plot_covariance, columns(), path=a)
+    mc = {"20": {"circuits": np.linspace(0, 2, 25), "bearing_deg": np.linspace(0, 720, 25) % 360,
+                 **{k: np.full(25, 0.2) for k in montecarlo.PLOTTED if k not in ("circuits", "bearing_deg")},
+                 "runs": 10, "truth": "linear", "diverged": 0}}
+    plotworker.draw(montecarlo.plot_montecarlo, mc, path=b)
+    plotworker.finish()
+    assert plotworker._worker is None
+    # the figure sizes the functions ask for, at their dpi of 110: (9 x 10) in and (9 x 3.2) in
+    for path, size in ((a, (990, 1100)), (b, (990, 352))):
+        with Image.open(path) as im:
+            assert im.format == "PNG" and im.size == size
+            im.load()  # decodes the whole image: a truncated file fails here
+            assert len(np.unique(np.asarray(im.convert("L")))) > 10  # something was drawn
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)  # joined: gone, not a zombie
+
+
+@pytest.mark.skipif(not plotworker.can_fork(), reason="no safe fork here")
+def test_failed_draw_in_the_worker_is_one_line(tmp_path):
+    assert plotworker.start()
+    plotworker.draw(fail, path=tmp_path / "a.png")
+    plotworker.draw(covariance.plot_covariance, columns(), path=tmp_path / "b.png")
+    plotworker.draw(fail, path=tmp_path / "c.png")
+    with pytest.raises(plotworker.PlotError) as err:
+        plotworker.finish()
+    msg = str(err.value)
+    assert msg == f"cannot write the plot {tmp_path / 'a.png'}: no data to draw (and 1 more)"
+    assert (tmp_path / "b.png").stat().st_size > 10_000  # the good one between was still drawn
+
+
+def test_without_a_worker_draws_here_and_now(tmp_path):
+    assert plotworker._worker is None
+    plotworker.draw(covariance.plot_covariance, columns(), path=tmp_path / "c.png")
+    assert (tmp_path / "c.png").stat().st_size > 10_000
+    with pytest.raises(plotworker.PlotError, match="no data to draw$"):
+        plotworker.draw(fail, path=tmp_path / "d.png")
+    plotworker.finish()  # nothing to wait for
+
+
+def group_members(pgid: int) -> list[int]:
+    """Processes in process group ``pgid`` (Linux /proc), zombies not counted."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) "
+        if fields[0] != "Z" and int(fields[2]) == pgid:
+            out.append(int(entry))
+    return out
+
+
+def wait_for(cond, timeout: float = 120.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def cli(*argv: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", *argv], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+@pytest.mark.skipif(not LINUX, reason="reads process groups from /proc")
+def test_unwritable_plot_is_one_line_exit_2_and_leaves_no_process(tmp_path):
+    (tmp_path / "covariance.png").mkdir()  # the PNG cannot be written where a directory is
+    p = cli("covariance", "--filters", "10", "--out", str(tmp_path))
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 2
+    assert err.strip().splitlines()[-1] == (f"vorcal covariance: error: cannot write the plot "
+                                            f"{tmp_path / 'covariance.png'}: Is a directory")
+    assert "Traceback" not in err
+    assert (tmp_path / "covariance_10.csv").exists()
+    assert wait_for(lambda: not group_members(p.pid), 60)
+
+
+@pytest.mark.skipif(not LINUX, reason="reads process groups from /proc")
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+def test_no_plotting_process_outlives_a_signalled_command(tmp_path, sig):
+    p = cli("montecarlo", "--runs", "20000", "--out", str(tmp_path))
+    try:
+        assert wait_for(lambda: len(group_members(p.pid)) >= 2), "the plotting process never started"
+        os.kill(p.pid, sig)  # the command only, as `kill` would: not its process group
+        p.communicate(timeout=120)
+        if sig == signal.SIGINT:
+            assert p.returncode == 130
+        assert wait_for(lambda: not group_members(p.pid), 60), "a child of the command is still running"
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()

@@ -1,0 +1,193 @@
+"""PNG plots drawn in a second process while the first one computes.
+
+Importing matplotlib and rendering a figure cost about as much as a covariance analysis. The
+command line forks one plotting process as it starts (:func:`start`); it imports matplotlib on
+the other core while the command computes, then draws each figure it is handed
+(:func:`draw`). :func:`finish` waits for the last one before the command exits and turns a
+failed draw into one error line (exit 2).
+
+The worker is a fork: it shares the modules already imported, and a job is a module-level
+function plus its (small, picklable) arguments. It leaves with its parent, however that ends:
+it ignores SIGINT (the parent reports the interrupt and ends it), it reads EOF once the parent
+is gone, and on Linux the kernel sends it SIGTERM when the parent dies. Without a fork (no
+'fork' start method, or a parent that already runs threads, where a fork is unsafe) each draw
+runs in the caller, at once.
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing
+import pickle
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from .errors import VorcalError
+
+Draw = Callable[..., Any]
+
+
+class PlotError(VorcalError):
+    """A figure could not be drawn or written: the message names the file and the cause."""
+
+
+def _describe(path: Path, exc: BaseException) -> str:
+    """One line: the file and why it failed (an OSError's strerror, else the exception's text)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        why = exc.strerror
+    else:
+        lines = str(exc).strip().splitlines()
+        why = lines[0] if lines else type(exc).__name__
+    return f"cannot write the plot {path}: {why}"
+
+
+def run_draw(fn: Draw, args: tuple, path: Path) -> None:
+    """``fn(*args, path)``, with any failure as a :class:`PlotError`."""
+    try:
+        fn(*args, path)
+    except Exception as exc:  # noqa: BLE001 - any failure of a plot is reported as one line
+        raise PlotError(_describe(path, exc)) from None
+
+
+def _die_with_parent() -> None:
+    """Linux: have the kernel send SIGTERM to this process when its parent exits (even by SIGKILL)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _serve(jobs, parent_end, preload: tuple[str, ...]) -> None:
+    """The worker: import matplotlib and ``preload``, then draw each job until None or EOF;
+    answer None with the list of failures."""
+    parent_end.close()  # else EOF would never come: this process would hold the parent's end
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
+    from . import report
+
+    report.pyplot()
+    for name in preload:
+        try:
+            importlib.import_module(name)
+        except Exception:  # noqa: BLE001, S112 - a job that needs it fails and says so
+            continue
+    failures: list[str] = []
+    while True:
+        try:
+            message = jobs.recv_bytes()
+        except (EOFError, OSError):
+            return  # the parent is gone
+        try:
+            job = pickle.loads(message)
+        except Exception as exc:  # noqa: BLE001 - e.g. a plot function that cannot be imported here
+            failures.append(f"the plotting process cannot take a plot: {exc}")
+            continue
+        if job is None:
+            jobs.send(failures)
+            return
+        fn, args, path = job
+        try:
+            run_draw(fn, args, path)
+        except PlotError as exc:
+            failures.append(str(exc))
+
+
+class PlotWorker:
+    """One forked plotting process and the pipe its jobs go through."""
+
+    def __init__(self, preload: tuple[str, ...] = ()):
+        ctx = multiprocessing.get_context("fork")
+        for stream in (sys.stdout, sys.stderr):  # else the child flushes a copy of what is buffered
+            stream.flush()
+        self.conn, child_end = ctx.Pipe()
+        self.process = ctx.Process(target=_serve, args=(child_end, self.conn, preload), name="vorcal-plots",
+                                   daemon=True)
+        self.process.start()
+        child_end.close()
+
+    def draw(self, fn: Draw, args: tuple, path: Path) -> None:
+        try:
+            self.conn.send((fn, args, path))
+        except (BrokenPipeError, OSError):
+            pass  # finish() reports the dead worker
+
+    def finish(self) -> list[str]:
+        """Wait for every job; the failures, one line each."""
+        try:
+            self.conn.send(None)
+            failures = self.conn.recv()
+        except (EOFError, BrokenPipeError, OSError):
+            self.process.join()
+            failures = [f"the plotting process ended before drawing every plot (exit code {self.process.exitcode})"]
+        self.process.join()
+        self.conn.close()
+        return failures
+
+    def stop(self) -> None:
+        """End the worker without waiting for its jobs."""
+        if self.process.is_alive():
+            self.process.terminate()
+        self.process.join()
+        self.conn.close()
+
+
+_worker: PlotWorker | None = None
+
+
+def can_fork() -> bool:
+    """A fork is available and safe: the 'fork' start method exists and only this thread runs."""
+    return "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+
+
+def start(preload: tuple[str, ...] = ()) -> bool:
+    """Fork the plotting process (once), with numpy imported first so the worker shares it;
+    ``preload`` names modules whose plot functions it will be handed. False if it cannot fork."""
+    global _worker
+    if _worker is not None:
+        return True
+    if not can_fork():
+        return False
+    import numpy  # noqa: F401 - imported before the fork, so both processes share it
+
+    _worker = PlotWorker(tuple(preload))
+    return True
+
+
+def draw(fn: Draw, *args: Any, path: Path) -> None:
+    """Draw ``fn(*args, path)``: in the plotting process if one runs, else here and now.
+
+    ``fn`` must be a module-level function and ``args`` picklable and small (the arrays the
+    figure shows, not the results they came from)."""
+    if _worker is None:
+        run_draw(fn, args, Path(path))
+    else:
+        _worker.draw(fn, args, Path(path))
+
+
+def finish() -> None:
+    """Wait for the plotting process to draw everything and end it; raise :class:`PlotError`
+    naming the first failure (and how many more). No-op without a worker."""
+    global _worker
+    if _worker is None:
+        return
+    worker, _worker = _worker, None
+    failures = worker.finish()
+    if failures:
+        more = f" (and {len(failures) - 1} more)" if len(failures) > 1 else ""
+        raise PlotError(failures[0] + more)
+
+
+def stop() -> None:
+    """End the plotting process now, its jobs undone (the command failed or was interrupted)."""
+    global _worker
+    if _worker is not None:
+        worker, _worker = _worker, None
+        worker.stop()
