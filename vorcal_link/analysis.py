@@ -164,7 +164,20 @@ def true_covariance(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, gains:
     at an update:  e+ = e - K (D_t - D_f S) x - K D_f e - K v
     The returned history is the covariance of e. ``P0_truth``, ``Qd_truth`` and ``R_truth``
     replace the truth's sources, so the error budget can switch one on at a time.
+
+    When the filter's model is the truth's on its states (S Phi_t = Phi_f S at every step and
+    D_t = D_f S at every update, as for a full or consider filter on its own dynamics), the
+    truth never feeds the error and only E = cov(e) needs propagating (:func:`_error_covariance`).
     """
+    if _decoupled(truth, filt, S, measured):
+        return _error_covariance(truth, filt, S, gains, measured, P0_truth, Qd_truth, R_truth)
+    return _augmented_covariance(truth, filt, S, gains, measured, P0_truth, Qd_truth, R_truth)
+
+
+def _augmented_covariance(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, gains: dict[int, np.ndarray],
+                          measured: np.ndarray, P0_truth: np.ndarray | None = None,
+                          Qd_truth: np.ndarray | None = None, R_truth: np.ndarray | None = None) -> CovarianceRun:
+    """:func:`true_covariance` by the augmented state [x; e] (any filter model)."""
     nt, nf, steps = truth.n, filt.n, len(truth.t)
     nz = nt + nf
     P0t = truth.P0 if P0_truth is None else P0_truth
@@ -196,6 +209,45 @@ def true_covariance(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, gains:
             F[nt:, nt:] = filt.Phi[k]
             Qt = truth.Qd[k] if Qd_truth is None else Qd_truth[k]
             Z = F @ Z @ F.T + G @ Qt @ G.T
+    return CovarianceRun(truth.t, prior, post, measured, gains)
+
+
+def _decoupled(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, measured: np.ndarray) -> bool:
+    """S Phi_t == Phi_f S at every step and D_t == D_f S at every step with a measurement."""
+    if filt.Phi.shape[0] and np.any(S @ truth.Phi - filt.Phi @ S):
+        return False
+    on = _rows(measured, truth.D.shape[-2]).any(axis=1)
+    return not np.any(truth.D[on] - filt.D[on] @ S)
+
+
+def _error_covariance(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, gains: dict[int, np.ndarray],
+                      measured: np.ndarray, P0_truth: np.ndarray | None = None,
+                      Qd_truth: np.ndarray | None = None, R_truth: np.ndarray | None = None) -> CovarianceRun:
+    """:func:`true_covariance` when the truth does not feed the error (:func:`_decoupled`):
+
+    e' = Phi_f e + S w,           E' = Phi_f E Phi_f^T + S Qd_t S^T
+    e+ = (I - K D_f) e - K v,     E+ = (I - K D_f) E (I - K D_f)^T + K R_t K^T
+    from E_0 = S P0_t S^T: the same covariance as the augmented form, at a quarter of its size.
+    """
+    nf, steps = filt.n, len(truth.t)
+    P0t = truth.P0 if P0_truth is None else P0_truth
+    Qt = truth.Qd if Qd_truth is None else Qd_truth
+    SQS = S @ Qt @ S.T  # (K, nf, nf)
+    E = S @ P0t @ S.T
+    prior = np.empty((steps, nf, nf))
+    post = np.empty((steps, nf, nf))
+    avail = _rows(measured, truth.D.shape[-2])
+    eye = np.eye(nf)
+    for k in range(steps):
+        prior[k] = E
+        if avail[k].any():
+            K = gains[k]
+            L = eye - K @ filt.D[k]
+            Rt = truth.R[k] if R_truth is None else R_truth
+            E = L @ E @ L.T + K @ Rt @ K.T
+        post[k] = E
+        if k < steps - 1:
+            E = filt.Phi[k] @ E @ filt.Phi[k].T + SQS[k]
     return CovarianceRun(truth.t, prior, post, measured, gains)
 
 
@@ -238,15 +290,20 @@ def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = 
     model (``filter.model``, its state selection, the treatment of dropped states). With
     ``gains_from`` the filters do not compute gains: they reuse stored ones (fixed-gain
     analysis, the paper's "modelling error" sensitivity). ``truth`` may pass the truth model
-    when the caller has built it already.
+    (``full_series(s, traj, s.truth.model)``) when the caller has built it already.
+
+    The whole model along ``traj`` is discretised once per dynamics (once in all when the filter
+    and the truth share ``model``): every filter that carries all the states takes its Phi and
+    Qd from it, and every filter its D and R.
     """
     designs = designs or list(DESIGNS.values())
     truth = full_series(s, traj, s.truth.model) if truth is None else truth
+    base = _filter_model_series(s, traj, truth)
     bearing, rng = traj.bearing_from(model.Station.from_scenario(s))
     out = {}
     for d in designs:
         measured = design_availability(s, traj, d)
-        filt = filter_series(s, traj, d)
+        filt = filter_series(s, traj, d, base)
         if gains_from is not None:
             claimed = gains_from[d.name]
         else:
@@ -264,6 +321,13 @@ def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = 
     return out
 
 
+def _filter_model_series(s: Scenario, traj: Trajectory, truth: ModelSeries) -> ModelSeries:
+    """The whole model with the filter's dynamics: the truth's own when they are the same."""
+    if s.filter.model == s.truth.model and not s.filter.constant_transition:
+        return truth
+    return full_series(s, traj, s.filter.model, s.filter.constant_transition)
+
+
 def design_availability(s: Scenario, traj: Trajectory, design: FilterDesign) -> np.ndarray:
     """(K+1, m) rows ``design`` fuses at each step: what is measured and what it uses."""
     return availability(s, traj) & row_mask(s, design)
@@ -279,7 +343,7 @@ def error_budget(s: Scenario, traj: Trajectory, design: FilterDesign | None = No
     """
     design = design or DESIGNS["20"]
     truth = full_series(s, traj, s.truth.model)
-    filt = filter_series(s, traj, design)
+    filt = filter_series(s, traj, design, _filter_model_series(s, traj, truth))
     measured = design_availability(s, traj, design)
     claimed = filter_covariance(filt, measured, gain_mask(s, design))
     S = state_selection(s, design)

@@ -265,17 +265,28 @@ def full_series(s: Scenario, traj: Trajectory, which: str, constant: bool = Fals
     return ModelSeries(traj.t, Phi, Qd, D, R, model.initial_covariance(s), row_kinds(s))
 
 
-def filter_series(s: Scenario, traj: Trajectory, design: FilterDesign) -> ModelSeries:
-    """What ``design`` believes along ``traj``: its own Phi, Qd, D, R, P0."""
+def filter_series(s: Scenario, traj: Trajectory, design: FilterDesign, model_series: ModelSeries | None = None
+                  ) -> ModelSeries:
+    """What ``design`` believes along ``traj``: its own Phi, Qd, D, R, P0.
+
+    ``model_series`` is the whole model along ``traj`` with the filter's dynamics
+    (``full_series(s, traj, s.filter.model)``), when the caller has it: a filter that carries
+    every state then takes its Phi and Qd as they are (the same Van Loan step, not done again),
+    and every filter takes its D and R from it."""
     dt = float(traj.t[1] - traj.t[0])
-    A = system_matrices(s, traj, s.filter.model, s.filter.constant_transition)
-    if s.filter.constant_transition:
-        Phi1, Qd1 = process_model(s, design, A[:1], dt)
-        steps = A.shape[:1]
-        Phi, Qd = np.broadcast_to(Phi1[0], steps + Phi1.shape[1:]), np.broadcast_to(Qd1[0], steps + Qd1.shape[1:])
+    full_model = not len(process_constants(s, design).dropped)
+    if model_series is not None and full_model and not s.filter.constant_transition:
+        Phi, Qd = model_series.Phi, model_series.Qd
     else:
-        Phi, Qd = process_model(s, design, A, dt)
-    D_full, R_full = stacked_measurements(s, traj)
+        A = system_matrices(s, traj, s.filter.model, s.filter.constant_transition)
+        if s.filter.constant_transition:
+            Phi1, Qd1 = process_model(s, design, A[:1], dt)
+            steps = A.shape[:1]
+            Phi = np.broadcast_to(Phi1[0], steps + Phi1.shape[1:])
+            Qd = np.broadcast_to(Qd1[0], steps + Qd1.shape[1:])
+        else:
+            Phi, Qd = process_model(s, design, A, dt)
+    D_full, R_full = (stacked_measurements(s, traj) if model_series is None else (model_series.D, model_series.R))
     D, R = measurement_model(s, design, D_full, R_full)
     P0 = model.initial_covariance(s)
     k = filter_indices(s, design)
