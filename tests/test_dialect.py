@@ -217,3 +217,13 @@ def test_fast_decoder_gives_the_same_messages_as_pymavlink():
         for f in b.get_fieldnames():
             va, vb = getattr(a, f), getattr(b, f)
             assert va == vb or (isinstance(va, float) and math.isnan(va) and math.isnan(vb)), (m.get_type(), f)
+        # every attribute pymavlink sets, bar the CRC it recomputes (the log reader checked it)
+        da, db = dict(a.__dict__), dict(b.__dict__)
+        assert da.pop("_header").__dict__ == db.pop("_header").__dict__, m.get_type()
+        assert da.pop("_crc") is None and db.pop("_crc") is not None
+        assert da.keys() == db.keys(), m.get_type()
+        for k in da:
+            va, vb = da[k], db[k]
+            same = va == vb or (isinstance(va, float) and math.isnan(va) and math.isnan(vb))
+            assert same, (m.get_type(), k, va, vb)
+        assert a.to_dict() == b.to_dict(), m.get_type()

@@ -1,10 +1,11 @@
 """The fast paths give the same profiles as a plain reference path on the same recorded sortie.
 
 Fast (what `vorcal process` runs): messages in batches of hundreds, VOR samples placed several
-at a time, one A per step shared by the filters, each step's Phi and Qd rebuilt on the backward
-pass from stored kinematics, our own RTS. Reference: one message at a time (so every VOR sample is handled on
-its own, the moment it can be placed), each step's Phi and Qd kept exactly as the forward pass
-composed them, and filterpy's ``rts_smoother``.
+at a time, one A and one Phi, Qd per step shared by the filters with the same process model,
+each step's Phi and Qd rebuilt on the backward pass from stored kinematics, our own RTS.
+Reference: one message at a time (so every VOR sample is handled on its own, the moment it can
+be placed), each filter discretising its own step, each step's Phi and Qd kept exactly as the
+forward pass composed them, and filterpy's ``rts_smoother``.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import pytest
 from filterpy.kalman import rts_smoother
 
 from vorcal_link import cli, config
+from vorcal_link.estimator import system_matrix_for
+from vorcal_link.filters import process_model
 from vorcal_link.gateway import Gateway
 from vorcal_link.pipeline import Pipeline
 
@@ -70,6 +73,9 @@ class ReferencePipeline(Pipeline):
         for tr in self.tracks.values():
             tr.history = CapturedHistory(tr.filt)
 
+    def _discretise(self, A, dt):
+        return [process_model(self.s, tr.filt.design, A, dt) for tr in self.tracks.values()]  # each its own
+
     def feed_many(self, msgs) -> list[dict]:
         out: list[dict] = []
         for m in msgs:
@@ -103,3 +109,20 @@ def test_fast_and_reference_paths_give_the_same_profiles(sortie):
     # the smoother did something: the smoothed profile is not the filtered one
     f20, s20 = fast.pipeline.profile_tables()["20"], fast.pipeline.smoothed_profiles()["20"]
     assert np.nanmax(np.abs(f20["error_deg"] - s20["error_deg"])) > 1e-3
+
+
+@pytest.mark.parametrize("treatment", ["consider", "noise", "drop"])
+def test_filters_share_a_step_only_when_their_process_models_agree(treatment):
+    """Sharing Phi, Qd is exact where it happens: each filter's own discretisation is the one it
+    was handed; consider filters carry the full model (one Van Loan for all), noise and drop
+    filters their own."""
+    s = config.load(overrides={"filter.reduced_treatment": treatment})
+    p = Pipeline(s)
+    A = system_matrix_for(s, 0.9, 60.0, -20.0, 1.0, -0.5)
+    shared = p._discretise(A, 1.0)
+    for tr, (Phi, Qd) in zip(p.tracks.values(), shared, strict=True):
+        own = process_model(s, tr.filt.design, A, 1.0)
+        np.testing.assert_array_equal(Phi, own[0])
+        np.testing.assert_array_equal(Qd, own[1])
+    distinct = {id(Phi) for Phi, _ in shared}
+    assert len(distinct) == (1 if treatment == "consider" else 3)

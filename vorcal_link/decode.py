@@ -22,7 +22,8 @@ def make_decoder(mod: Any, fast_ids: Collection[int]) -> Callable[[bytes], Any]:
     for msgid in fast_ids:
         cls = mod.mavlink_map.get(msgid)
         if cls is not None and sum(cls.lengths) == len(cls.lengths) and b"s" not in cls.native_format:
-            fast[msgid] = (cls, cls.unpacker, cls.unpacker.size, cls.orders)
+            # pymavlink cuts a char[] field at its first NUL before the constructor sees it
+            fast[msgid] = (cls, cls.unpacker, cls.unpacker.size, cls.orders, "s" not in cls.unpacker.format)
     header = mod.MAVLink_header
 
     def decode(raw: bytes) -> Any:
@@ -30,13 +31,14 @@ def make_decoder(mod: Any, fast_ids: Collection[int]) -> Callable[[bytes], Any]:
             msgid = raw[7] | raw[8] << 8 | raw[9] << 16
             entry = fast.get(msgid)
             if entry is not None:
-                cls, unpacker, size, orders = entry
+                cls, unpacker, size, orders, plain = entry
                 n = raw[1]
                 payload = raw[HEADER_V2:HEADER_V2 + n]
                 if n < size:
                     payload = payload + bytes(size - n)  # MAVLink 2 drops trailing zero bytes
                 t = unpacker.unpack(payload[:size])
-                m = cls(*(t[o] for o in orders))
+                m = cls(*(t[o] for o in orders)) if plain else \
+                    cls(*(v.rstrip(b"\0") if type(v) is bytes else v for v in (t[o] for o in orders)))
                 m._msgbuf = bytearray(raw)
                 m._payload = raw[6:-2]
                 m._header = header(msgid, raw[2], raw[3], n, raw[4], raw[5], raw[6])

@@ -38,7 +38,7 @@ from . import asv_sdr, attitude, calibration, geometry, gnss, kalman, measuremen
 from .analysis import cal_sigma_deg
 from .config import Scenario
 from .estimator import REACQUIRE_AFTER, ErrorStateFilter, system_matrix_for
-from .filters import DESIGNS, FilterDesign
+from .filters import DESIGNS, FilterDesign, ProcessConstants, process_model
 from .integrity import GnssIntegrity
 from .smoother import History, Rows
 
@@ -97,6 +97,11 @@ def position_covariance_after(P: np.ndarray, dt: np.ndarray) -> np.ndarray:
     n, n) whose first four states are dr_N, dr_E, dv_N, dv_E (every filter design keeps them)."""
     d = np.asarray(dt, float)[:, None, None]
     return P[..., :2, :2] + d * (P[..., :2, 2:4] + P[..., 2:4, :2]) + d**2 * P[..., 2:4, 2:4]
+
+
+def process_key(c: ProcessConstants) -> bytes:
+    """Filters with equal keys have the same Phi and Qd for the same A and dt."""
+    return b"|".join(np.ascontiguousarray(a).tobytes() for a in (c.keep, c.dropped, c.Qc, c.q_eq))
 
 
 class InsBuffer:
@@ -277,6 +282,7 @@ class Pipeline:
         self.tracks = {d.name: Track(ErrorStateFilter(s, d), calibration.Profile(s.calibration.bin_deg),
                                      truth_residual=calibration.Profile(s.calibration.bin_deg))
                        for d in (designs or list(DESIGNS.values()))}
+        self._process_keys = {name: process_key(tr.filt.process) for name, tr in self.tracks.items()}
         self.keep_history = keep_history
         if keep_history:
             for tr in self.tracks.values():
@@ -564,13 +570,27 @@ class Pipeline:
         a_n, a_e = self.ins.acceleration_at(mid)
         f_n, f_e = model.specific_force(lat, v_n, v_e, a_n, a_e, self.s)
         A = system_matrix_for(self.s, lat, v_n, v_e, f_n, f_e)  # one A for every filter
-        for tr in self.tracks.values():
-            tr.filt.propagate_A(A, dt)
+        for tr, (Phi, Qd) in zip(self.tracks.values(), self._discretise(A, dt), strict=True):
+            tr.filt.propagate_with(Phi, Qd)
             if tr.history is not None:
                 tr.history.add_segment(lat, v_n, v_e, f_n, f_e, dt)
         self.t_filter = t
         if self.keep_history and abs(t / self.s.filter.step_s - round(t / self.s.filter.step_s)) < 1e-9:
             self._record()
+
+    def _discretise(self, A: np.ndarray, dt: float) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Phi, Qd over ``dt`` for each track, in order: one Van Loan per distinct process
+        model, shared by the filters that have it (with the shipped consider treatment the
+        three filters all carry the full model, so one matrix exponential serves them all)."""
+        done: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+        out = []
+        for tr in self.tracks.values():
+            f = tr.filt
+            key = self._process_keys[f.name]
+            if key not in done:
+                done[key] = process_model(self.s, f.design, A, dt, f.process)
+            out.append(done[key])
+        return out
 
     def _bridge_gap(self, t: float, gap: float) -> None:
         """Cross a stretch without INS data honestly: the Markov states propagate exactly (their
@@ -580,8 +600,8 @@ class Pipeline:
         then "learns" from the made-up specific force makes sigma_cal collapse."""
         lat = self.ins.position_at(self.t_filter)[0]
         A = system_matrix_for(self.s, lat, 0.0, 0.0, 0.0, 0.0)  # no kinematics assumed
-        for tr in self.tracks.values():
-            tr.filt.propagate_A(A, t - self.t_filter)
+        for tr, (Phi, Qd) in zip(self.tracks.values(), self._discretise(A, t - self.t_filter), strict=True):
+            tr.filt.propagate_with(Phi, Qd)
             tr.filt.reacquire()
             if tr.history is not None:
                 tr.history.add_break()  # the smoother must not carry information across
