@@ -87,8 +87,8 @@ class ErrorStateFilter:
         self.fixes_rejected = np.zeros(runs, int)
         self.confirm_threshold = [np.inf] + [kalman.gate_threshold(s.filter.gate_probability, k) for k in (1, 2, 3)]
         self._P0_ins = P0[:7, :7].copy()
-        self._Phi = np.eye(self.n)
-        self._Q = np.zeros((self.n, self.n))
+        self._Phi: np.ndarray | None = None  # the pending transition, see propagate_with
+        self._Q: np.ndarray | None = None
 
     @property
     def name(self) -> str:
@@ -110,17 +110,23 @@ class ErrorStateFilter:
         self.propagate_with(Phi, Qd)
 
     def propagate_with(self, Phi: np.ndarray, Qd: np.ndarray) -> None:
-        """Compose a precomputed step into the pending transition."""
+        """Compose a precomputed step into the pending transition (None: none pending, the
+        identity, so the first step is taken as it is: Phi I = Phi and Phi 0 Phi^T + Qd = Qd
+        exactly)."""
+        if self._Phi is None:
+            self._Phi, self._Q = Phi, Qd
+            return
         self._Phi = Phi @ self._Phi
         self._Q = Phi @ self._Q @ Phi.T + Qd
 
     def flush(self) -> None:
         """Apply the pending transition to every run."""
-        if np.array_equal(self._Phi, np.eye(self.n)) and not self._Q.any():
+        if self._Phi is None:
             return
-        self.x, self.P = kalman.predict(self.x, self.P, self._Phi, self._Q)
-        self._Phi = np.eye(self.n)
-        self._Q = np.zeros((self.n, self.n))
+        Phi, Q, self._Phi, self._Q = self._Phi, self._Q, None, None
+        if np.array_equal(Phi, np.eye(self.n)) and not Q.any():
+            return
+        self.x, self.P = kalman.predict(self.x, self.P, Phi, Q)
 
     # ---------------------------------------------------------------- state in model terms
 

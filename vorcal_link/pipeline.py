@@ -89,7 +89,10 @@ def _interp(ts: deque, vs: deque, t: float) -> Any:
         i, t = len(ts) - 1, min(t, ts[-1] + EXTRAPOLATE_S)
     t0, t1 = ts[i - 1], ts[i]
     w = 0.0 if t1 == t0 else (t - t0) / (t1 - t0)
-    return vs[i - 1] + w * (vs[i] - vs[i - 1])
+    a, b = vs[i - 1], vs[i]
+    if type(a) is tuple:  # the same arithmetic per component as on an array
+        return tuple([x + w * (y - x) for x, y in zip(a, b, strict=True)])
+    return a + w * (b - a)
 
 
 def position_covariance_after(P: np.ndarray, dt: np.ndarray) -> np.ndarray:
@@ -104,14 +107,18 @@ def process_key(c: ProcessConstants) -> bytes:
     return b"|".join(np.ascontiguousarray(a).tobytes() for a in (c.keep, c.dropped, c.Qc, c.q_eq))
 
 
+STAGED: dict = {"type": "staged"}
+"""Placeholder in Pipeline.events for a staged VOR batch's profile points (never published)."""
+
+
 class InsBuffer:
     """The last two minutes of INS position/velocity, attitude and baro height."""
 
     def __init__(self) -> None:
         self.pos_t: deque[float] = deque()
-        self.pos: deque[np.ndarray] = deque()  # lat, lon (rad), v_n, v_e
+        self.pos: deque[tuple] = deque()  # lat, lon (rad), v_n, v_e (tuples: cheaper than arrays)
         self.att_t: deque[float] = deque()
-        self.att: deque[np.ndarray] = deque()  # roll, pitch, unwrapped yaw
+        self.att: deque[tuple] = deque()  # roll, pitch, unwrapped yaw
         self.baro_t: deque[float] = deque()
         self.baro: deque[float] = deque()
         self.gps_alt: float | None = None
@@ -140,14 +147,15 @@ class InsBuffer:
             d.clear()
 
     def add_position(self, t: float, lat: float, lon: float, alt: float, v_n: float, v_e: float) -> None:
-        self._push(self.pos_t, self.pos, t, np.array([lat, lon, v_n, v_e]))
+        self._push(self.pos_t, self.pos, t, (lat, lon, v_n, v_e))
         self.gps_alt = alt
 
     def add_attitude(self, t: float, roll: float, pitch: float, yaw: float) -> None:
-        if self.att:  # unwrap against the neighbour in time (a late sample goes in the middle)
-            i = min(bisect.bisect_left(self.att_t, t), len(self.att) - 1)
-            yaw = self.att[i][2] + math.remainder(yaw - self.att[i][2], 2 * math.pi)
-        self._push(self.att_t, self.att, t, np.array([roll, pitch, yaw]))
+        ts, att = self.att_t, self.att
+        if att:  # unwrap against the neighbour in time (a late sample goes in the middle)
+            near = att[-1] if t > ts[-1] else att[min(bisect.bisect_left(ts, t), len(att) - 1)]
+            yaw = near[2] + math.remainder(yaw - near[2], 2 * math.pi)
+        self._push(ts, att, t, (roll, pitch, yaw))
 
     def add_baro(self, t: float, alt: float) -> None:
         self._push(self.baro_t, self.baro, t, alt)
@@ -175,7 +183,7 @@ class InsBuffer:
             return 0.0, 0.0
         return (a[2] - b[2]) / span, (a[3] - b[3]) / span
 
-    def attitude_at(self, t: float) -> np.ndarray:
+    def attitude_at(self, t: float) -> tuple[float, float, float]:
         return _interp(self.att_t, self.att, t)
 
     def gap_in(self, t0: float, t1: float) -> tuple[float, float]:
@@ -291,6 +299,7 @@ class Pipeline:
         self.t_filter: float | None = None
         self.pending: dict[int, dict[str, Any]] = {}
         self.vor_queue: deque[tuple[float, float]] = deque()
+        self._staged_vor: list[tuple] = []  # VOR batches waiting for _flush_vor
         self.vor_samples = Rows(5)  # offline: t, radial (deg), INS lat, lon (rad), alt, per VOR sample
         self.events: list[dict] = []  # produced since the last feed returned
         self.notice_counts: dict[tuple[str, str], int] = {}  # (level, text) -> times, for reports
@@ -337,6 +346,7 @@ class Pipeline:
             if handler is not None:
                 handler(self, msg)
         self._advance()
+        self._flush_vor()
         out, self.events = self.events, []
         return out
 
@@ -712,6 +722,7 @@ class Pipeline:
         """Check a fix against the laser-only reference filter (:mod:`vorcal_link.integrity`),
         its estimate at the last filter instant carried to the fix by the velocity error; a fix
         that passes updates the filters that use GNSS, propagated to its instant first."""
+        self._flush_vor()  # a detected spoof rolls back profile samples: they must all be in
         users = [tr for tr in self.tracks.values() if self._uses_gnss(tr)]
         if users and fix.t > self.t_filter:
             self._propagate_to(fix.t)
@@ -868,26 +879,18 @@ class Pipeline:
                                      f"definite or innovations {nis_sum / max(dof, 1):.1f}x too large)")
 
     def _process_vor(self, batch: list[tuple[float, float]]) -> None:
-        """VOR samples between two filter instants share one estimate per filter, so all samples
-        of all filters go through the geometry in one vectorised call."""
+        """VOR samples between two filter instants share one estimate per filter: take that
+        estimate now (x and the position/velocity block of P) with each sample's INS position,
+        and leave the geometry for :meth:`_flush_vor`, which runs it over every staged batch of
+        every filter in one vectorised call. Its events take this batch's place in order."""
         t = np.array([b[0] for b in batch])
         radial = np.array([b[1] for b in batch])
         pos = np.array([self.ins.position_at(ti) for ti in t])
-        lat, lon, alt = pos[:, 0], pos[:, 1], pos[:, 2]
         if self.keep_history:
-            for row in zip(t, radial, lat, lon, alt, strict=True):
+            for row in zip(t, radial, pos[:, 0], pos[:, 1], pos[:, 2], strict=True):
                 self.vor_samples.append(row)
-        dt = np.maximum(t - self.t_filter, 0.0)
-        tracks = list(self.tracks.values())
-        x = np.concatenate([np.broadcast_to(tr.filt.full_state(), (len(t), tr.filt.space.n)) for tr in tracks])
-        P_rr = np.concatenate([position_covariance_after(tr.filt.P, dt) for tr in tracks])
-        rep = len(tracks)
-        bearing, err, sigma, ned = self._vor_errors(x, P_rr, np.tile(dt, rep), np.tile(radial, rep),
-                                                    np.tile(lat, rep), np.tile(lon, rep), np.tile(alt, rep))
-        n = len(t)
-        for j, tr in enumerate(tracks):
-            b, e, sg = bearing[j * n:(j + 1) * n], err[j * n:(j + 1) * n], sigma[j * n:(j + 1) * n]
-            b_deg = np.degrees(b)
+        states = []
+        for tr in self.tracks.values():
             validity = self.validity(tr)
             if validity != "reacquiring":
                 tr.reacquiring_open = False
@@ -896,23 +899,75 @@ class Pipeline:
             else:
                 tr.reacquiring_spans.append([float(t[0]), float(t[-1])])
                 tr.reacquiring_open = True
-            use = (sg <= self.s.calibration.max_point_sigma_deg) & (validity != "reacquiring")
-            idx = tr.profile.bin_of(b_deg)
-            tr.profile.add(b_deg[use], e[use], sg[use], validity)
-            counts = tr.profile.count[idx]
-            truth = None
-            if self.truth_profile is not None:
-                truth = e - self.truth_profile(b)
-                tr.true_profile_errors.extend(truth[use].tolist())
-                tr.truth_residual.add(b_deg[use], truth[use], sg[use])
-            if self.gnss_source is not None and not self.integrity.excluded:
-                self._keep_recent(tr, t[use], b_deg[use], e[use], sg[use], None if truth is None else truth[use],
-                                  validity)
-            for i in range(n):
-                self.events.append(ProfilePoint(
-                    float(t[i]), tr.filt.name, float(b_deg[i]), float(e[i]), float(sg[i]), int(idx[i]),
-                    int(counts[i]), None if truth is None else float(truth[i]), bool(use[i]), validity).event())
-        self._track_progress(float(np.degrees(bearing[n - 1])), float(np.hypot(*ned[n - 1, :2])), ned[n - 1])
+            states.append((tr.filt.full_state()[0], tr.filt.P[0, :4, :4].copy(), validity))
+        updated = next(iter(self.tracks.values())).filt.stats.updates > 0
+        recent = self.gnss_source is not None and not self.integrity.excluded
+        self._staged_vor.append((t, radial, pos, np.maximum(t - self.t_filter, 0.0), states, updated, recent))
+        self.events.append(STAGED)  # where this batch's profile points go
+
+    def _flush_vor(self) -> None:
+        """The staged VOR batches through the geometry at once, then binned batch by batch in
+        the order they were staged (see :meth:`_process_vor`)."""
+        staged, self._staged_vor = self._staged_vor, []
+        if not staged:
+            return
+        tracks = list(self.tracks.values())
+        sizes = np.array([len(b[0]) for b in staged])
+        dt = np.concatenate([b[3] for b in staged])
+        radial = np.concatenate([b[1] for b in staged])
+        pos = np.concatenate([b[2] for b in staged])
+        rep = len(tracks)
+        x = np.concatenate([np.repeat(np.stack([b[4][j][0] for b in staged]), sizes, axis=0) for j in range(rep)])
+        P4 = np.concatenate([np.repeat(np.stack([b[4][j][1] for b in staged]), sizes, axis=0) for j in range(rep)])
+        P_rr = position_covariance_after(P4, np.tile(dt, rep))
+        bearing, err, sigma, ned = self._vor_errors(x, P_rr, np.tile(dt, rep), np.tile(radial, rep),
+                                                    np.tile(pos[:, 0], rep), np.tile(pos[:, 1], rep),
+                                                    np.tile(pos[:, 2], rep))
+        n_all = len(dt)
+        b_deg_all = np.degrees(bearing)
+        truth_all = None if self.truth_profile is None else err - self.truth_profile(bearing)
+        max_sigma = self.s.calibration.max_point_sigma_deg
+        out: list[list[dict]] = []
+        lo = 0
+        for (t, _, _, _, states, updated, recent), n in zip(staged, sizes, strict=True):
+            evs: list[dict] = []
+            for j, tr in enumerate(tracks):
+                sl = slice(j * n_all + lo, j * n_all + lo + n)
+                e, sg, b_deg = err[sl], sigma[sl], b_deg_all[sl]
+                validity = states[j][2]
+                use = (sg <= max_sigma) & (validity != "reacquiring")
+                idx = tr.profile.add(b_deg[use], e[use], sg[use], validity) if use.all() else None
+                if idx is None:
+                    idx = tr.profile.bin_of(b_deg)
+                    tr.profile.add(b_deg[use], e[use], sg[use], validity)
+                counts = tr.profile.count[idx]
+                truth = None
+                if truth_all is not None:
+                    truth = truth_all[sl]
+                    tr.true_profile_errors.extend(truth[use].tolist())
+                    tr.truth_residual.add(b_deg[use], truth[use], sg[use])
+                if recent:
+                    self._keep_recent(tr, t[use], b_deg[use], e[use], sg[use], None if truth is None else truth[use],
+                                      validity)
+                name = tr.filt.name
+                use_l, t_l, b_l, e_l, s_l = use.tolist(), t.tolist(), b_deg.tolist(), e.tolist(), sg.tolist()
+                idx_l, c_l = idx.tolist(), counts.tolist()
+                tru_l = [None] * n if truth is None else truth.tolist()
+                evs += [{"type": "profile_point", "t": t_l[i], "filter": name, "bearing_deg": b_l[i],
+                         "error_deg": e_l[i], "sigma_deg": s_l[i], "bin": idx_l[i], "count": c_l[i],
+                         "true_error_deg": tru_l[i], "binned": use_l[i], "validity": validity} for i in range(n)]
+            last = lo + n - 1  # the first filter's position at the batch's last sample
+            self._track_progress(float(b_deg_all[last]), float(np.hypot(*ned[last, :2])), ned[last], updated)
+            out.append(evs)
+            lo += n
+        pending = iter(out)
+        events: list[dict] = []
+        for ev in self.events:
+            if ev is STAGED:
+                events += next(pending)
+            else:
+                events.append(ev)
+        self.events = events
 
     def _vor_errors(self, x, P_rr, dt, radial, lat, lon, alt):
         """VOR error and its calibration sigma, vectorised over samples.
@@ -931,10 +986,9 @@ class Pipeline:
         err = calibration.vor_error_deg(radial, bearing, self.s.station.declination_deg)
         return bearing, err, sigma, ned
 
-    def _track_progress(self, bearing_deg: float, range_m: float, ned: np.ndarray) -> None:
-        # signed sweep, counted from the first position fix: jitter and the first correction
-        # (kilometres) must not count as progress round the station
-        updated = next(iter(self.tracks.values())).filt.stats.updates > 0
+    def _track_progress(self, bearing_deg: float, range_m: float, ned: np.ndarray, updated: bool) -> None:
+        # signed sweep, counted from the first position fix (``updated``: the first filter had
+        # one): jitter and the first correction (kilometres) must not count as progress
         if self._last_bearing is not None and updated:
             self.bearing_sweep_deg += float(calibration.wrap_deg(bearing_deg - self._last_bearing))
         self._last_bearing = bearing_deg if updated else None
