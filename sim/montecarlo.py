@@ -189,6 +189,10 @@ def nees(e: np.ndarray, P: np.ndarray) -> np.ndarray:
         u = np.einsum("...ji,...j->...i", V, z)
         return np.sum(inv * u**2, axis=-1)
     W = np.linalg.inv(L)  # once per covariance, not per error vector
+    if e.ndim == 3 and P.ndim == 3 and e.shape[1] == P.shape[0]:
+        # runs (R, M, n) against one covariance per epoch (M, n, n): M products (R x n)(n x n)
+        u = np.swapaxes(z, 0, 1) @ np.swapaxes(W, -1, -2)
+        return np.sum(u**2, axis=-1).T
     return np.sum(np.einsum("...ij,...j->...i", W, z) ** 2, axis=-1)
 
 
@@ -246,16 +250,17 @@ def stacked_noise(s: Scenario, shape: tuple[int, ...], rng: np.random.Generator)
     return np.concatenate(parts, axis=-1)
 
 
-def sample_linear_at_epochs(series: ModelSeries, epochs: np.ndarray, runs: int,
-                            rng: np.random.Generator) -> np.ndarray:
+def sample_linear_at_epochs(series: ModelSeries, epochs: np.ndarray, runs: int, rng: np.random.Generator,
+                            transitions: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Linear-model truth (runs, M, 20) at the update epochs only, exactly in distribution.
 
     x_0 ~ N(0, P0) and x_{k+1} = Phi_k x_k + w_k, w_k ~ N(0, Qd_k), composed over the steps
     between updates: x_m = Phi_m x_{m-1} + v_m with v_m ~ N(0, Q_m) from
     :func:`interval_transitions`. The joint distribution at the epochs is the one of the
     step-by-step path (:func:`sim.truth.sample_linear_errors`), for M draws instead of K.
+    ``transitions`` is ``interval_transitions(series.Phi, series.Qd, epochs)`` if the caller has it.
     """
-    Phi, Q = interval_transitions(series.Phi, series.Qd, epochs)
+    Phi, Q = interval_transitions(series.Phi, series.Qd, epochs) if transitions is None else transitions
     L = psd_sqrt(Q)
     n = series.n
     x = rng.standard_normal((runs, n)) @ psd_sqrt(series.P0).T
@@ -268,7 +273,8 @@ def sample_linear_at_epochs(series: ModelSeries, epochs: np.ndarray, runs: int,
 
 
 def linear_sortie(s: Scenario, traj: Trajectory, epochs: np.ndarray, runs: int, rng: np.random.Generator,
-                  sampling: str = "epochs", series: ModelSeries | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  sampling: str = "epochs", series: ModelSeries | None = None,
+                  transitions: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Linear truth at the update epochs x (runs, M, n) and measurements y = D_t x + w
     (runs, M, m), zero in the rows not measured at an epoch.
 
@@ -276,10 +282,11 @@ def linear_sortie(s: Scenario, traj: Trajectory, epochs: np.ndarray, runs: int, 
     ``sampling`` = ``epochs`` draws the truth at the epochs only (:func:`sample_linear_at_epochs`);
     ``steps`` takes the simulator's path at every filter step
     (:func:`sim.truth.sample_linear_errors`), the same distribution at 30 times the draws.
+    ``transitions`` are the truth's :func:`interval_transitions` to the epochs, if the caller has them.
     """
     series = full_series(s, traj, s.truth.model) if series is None else series
     if sampling == "epochs":
-        x = sample_linear_at_epochs(series, epochs, runs, rng)
+        x = sample_linear_at_epochs(series, epochs, runs, rng, transitions)
     elif sampling == "steps":
         x = sample_linear_errors(s, traj, runs, rng)[:, epochs]
     else:
@@ -422,6 +429,7 @@ class _Setup:
     circuits: np.ndarray
     truth: ModelSeries | None  # the linear truth model along the trajectory
     filters: dict[str, dict]
+    truth_transitions: tuple[np.ndarray, np.ndarray] | None = None  # its interval_transitions
 
 
 def _setup(s: Scenario, designs: list[FilterDesign], kind: str) -> tuple[_Setup, dict[str, FilterResult]]:
@@ -430,10 +438,20 @@ def _setup(s: Scenario, designs: list[FilterDesign], kind: str) -> tuple[_Setup,
     bearing, rho = traj.bearing_from(model.Station.from_scenario(s))
     truth = full_series(s, traj, s.truth.model)
     cov = analysis.analyse(s, traj, designs, truth=truth)
+    composed: list[tuple[ModelSeries, tuple[np.ndarray, np.ndarray]]] = []
+
+    def transitions(ms: ModelSeries) -> tuple[np.ndarray, np.ndarray]:
+        """interval_transitions once per model: filters on the truth's dynamics share its arrays."""
+        for other, done in composed:
+            if other.Phi is ms.Phi and other.Qd is ms.Qd:
+                return done
+        composed.append((ms, interval_transitions(ms.Phi, ms.Qd, epochs)))
+        return composed[-1][1]
+
     per = {}
     for d in designs:
         fs = cov[d.name].series
-        Phi, Qd = interval_transitions(fs.Phi, fs.Qd, epochs)
+        Phi, Qd = transitions(fs)
         claimed = cov[d.name].claimed
         avail = cov[d.name].available[epochs]
         D, R = kalman.select_rows(fs.D[epochs], fs.R[epochs], avail)
@@ -444,9 +462,10 @@ def _setup(s: Scenario, designs: list[FilterDesign], kind: str) -> tuple[_Setup,
             "gains": np.stack([claimed.gains.get(k, no_gain) for k in epochs]), "S": state_selection(s, d),
             "mask": gain_mask(s, d),
         }
+    truth_transitions = transitions(truth) if kind == "linear" else None
     truth = truth if kind == "linear" else None
     circuits = analysis.bearing_progress(s, traj)[epochs] / 360.0
-    return _Setup(traj, epochs, bearing[epochs], rho[epochs], circuits, truth, per), cov
+    return _Setup(traj, epochs, bearing[epochs], rho[epochs], circuits, truth, per, truth_transitions), cov
 
 
 def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = None,
@@ -485,7 +504,8 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
     for a, b in chunks:
         tick(f"runs {a + 1}-{b}: truth", 0.0)
         if kind == "linear":
-            x, y = linear_sortie(s, setup.traj, setup.epochs, b - a, rng, sampling, setup.truth)
+            x, y = linear_sortie(s, setup.traj, setup.epochs, b - a, rng, sampling, setup.truth,
+                                 setup.truth_transitions)
         else:
             data = simulate(s, b - a, rng, truth="nonlinear")
             assert np.array_equal(sortie_epochs(data), setup.epochs), "sortie and analysis schedules differ"
@@ -527,12 +547,21 @@ class _Accumulator:
             self.e[w][rows] = e[..., :2]
             self.nees[f"pos_{w}"][rows] = nees(e[..., :2], P[..., :2, :2])
             self.nees[f"full_{w}"][rows] = nees(e, P)
-        for m, (idx, Pp, Pq) in enumerate(own or []):
-            if idx.size:
-                for w, e, P in (("prior", e_prior, Pp), ("post", e_post, Pq)):
-                    self.nees[f"pos_{w}"][start + idx, m] = nees(e[idx, m, :2], P[:, :2, :2])
-                    self.nees[f"full_{w}"][start + idx, m] = nees(e[idx, m], P)
+        self._add_own(start, e_prior, e_post, own or [])
         self.gated += rejected.sum(axis=0)
+
+    def _add_own(self, start: int, e_prior, e_post, own) -> None:
+        """NEES of the runs with their own covariance: every (run, epoch) of them in one batch."""
+        at = [m for m, (idx, _, _) in enumerate(own) if idx.size]
+        if not at:
+            return
+        run = np.concatenate([own[m][0] for m in at])
+        epoch = np.concatenate([np.full(own[m][0].size, m) for m in at])
+        for w, e, j in (("prior", e_prior, 1), ("post", e_post, 2)):
+            P = np.concatenate([own[m][j] for m in at])
+            err = e[run, epoch]
+            self.nees[f"pos_{w}"][start + run, epoch] = nees(err[:, :2], P[:, :2, :2])
+            self.nees[f"full_{w}"][start + run, epoch] = nees(err, P)
 
     def result(self, name: str, kind: str, st: _Setup, r: FilterResult) -> McResult:
         k = st.epochs

@@ -214,6 +214,8 @@ def _augmented_covariance(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, 
 
 def _decoupled(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, measured: np.ndarray) -> bool:
     """S Phi_t == Phi_f S at every step and D_t == D_f S at every step with a measurement."""
+    if filt.Phi is truth.Phi and filt.D is truth.D and S.shape[0] == S.shape[1] and np.array_equal(S, np.eye(len(S))):
+        return True  # a filter on the truth's own arrays
     if filt.Phi.shape[0] and np.any(S @ truth.Phi - filt.Phi @ S):
         return False
     on = _rows(measured, truth.D.shape[-2]).any(axis=1)

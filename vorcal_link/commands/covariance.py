@@ -93,9 +93,9 @@ def format_summary(rows: list[dict], markdown: bool = False) -> str:
 def write_outputs(results: dict[str, analysis.FilterResult], out) -> None:
     """A CSV per filter and the PNG (drawn by the plotting process, from the CSV's columns)."""
     columns = {name: {k: v for k, v in result_arrays(r).items() if k != "states"} for name, r in results.items()}
+    plotworker.draw(plot_covariance, columns, path=out / "covariance.png")  # first: it takes longest
     for name, c in columns.items():
         report.write_csv(out / f"covariance_{name}.csv", c)
-    plotworker.draw(plot_covariance, columns, path=out / "covariance.png")
 
 
 def plot_covariance(columns: dict[str, dict[str, np.ndarray]], path) -> None:

@@ -75,9 +75,9 @@ def run(args: argparse.Namespace) -> int:
         results = run_montecarlo(s, runs, truth, designs, progress=bar)
     finally:
         bar.close()
+    write_outputs(results, out)
     traj = generate(s, s.filter.step_s)
     rows = summary_rows(s, traj, results)
-    write_outputs(results, out)
     doc = {"scenario": s.to_dict(), "filter_model": s.filter.model, "truth_model": s.truth.model,
            "runs": runs, "truth": truth, "seed": s.sim.seed,
            "circuits": list(CIRCUITS), "summary": rows,
@@ -164,9 +164,9 @@ def format_summary(rows: list[dict], runs: int, truth: str, markdown: bool = Fal
 
 def write_outputs(results, out) -> None:
     """A CSV per filter and the PNG (drawn by the plotting process)."""
+    plotworker.draw(plot_montecarlo, plot_inputs(results), path=out / "montecarlo.png")  # first: it takes longest
     for name, r in results.items():
         report.write_csv(out / f"montecarlo_{name}.csv", result_arrays(r))
-    plotworker.draw(plot_montecarlo, plot_inputs(results), path=out / "montecarlo.png")
 
 
 PLOTTED = ("circuits", "bearing_deg", "cov_true_prior_deg", "cov_true_post_deg", "cov_claimed_post_deg",
