@@ -103,9 +103,10 @@ def start_plots(command: str | None, argv: list[str]) -> bool:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     command = command_in(argv)
-    plots = start_plots(command, argv)
+    plots = False
     try:
         try:
+            plots = start_plots(command, argv)
             parser = build_parser(command)
             args = parser.parse_args(argv)
         except KeyboardInterrupt:  # while the command's modules import
@@ -130,9 +131,8 @@ def main(argv: list[str] | None = None) -> int:
         except BrokenPipeError:
             return 0
     finally:
-        if plots:
-            from . import plotworker
-
+        plotworker = sys.modules.get("vorcal_link.plotworker")
+        if plotworker is not None:  # (an interrupt may come while it starts: stop what did start)
             plotworker.stop()
 
 
