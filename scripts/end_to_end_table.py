@@ -11,7 +11,8 @@ fraction within 3 sigma). Pooled over every bin of every sortie, a consistent pr
 (error / sigma) with unit rms: the table gives that rms and its 99 % band for the number of
 sorties (chi-square with one degree of freedom per sortie: the bins of a sortie share most of
 their error, the heading's, so they are not independent). It also counts filter resets (re-acquisitions
-after repeated gating) and contradicted first fixes, which a fault-free sortie should not have.
+after repeated gating) and contradicted first fixes, which a fault-free sortie should not have, and
+the bins the integrity test flagged inconsistent (a false alarm on a fault-free sortie).
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ def per_filter(doc: dict) -> dict[str, dict]:
             "resets": sum(n["count"] for n in notices if n["text"].startswith(f"{label} re-acquiring")),
             "refixes": sum(n["count"] for n in notices
                            if n["text"].startswith(f"{label}: the next shot contradicted")),
+            "inconsistent": (f.get("left_out_filtered") or {}).get("inconsistent", 0),
         }
     return out
 
@@ -82,8 +84,9 @@ def table(results: list[dict[str, dict]]) -> str:
     lines = [f"Over {len(results)} seeded sorties (mean ± spread across sorties):", "",
              "| filter | bins | σ_cal at end (deg) | alignment (deg, true 0.5) "
              "| smoothed bins vs truth: rms / mean σ / within 3σ "
-             "| pooled error/σ rms (99 % band for the sorties) | resets | refixes |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| pooled error/σ rms (99 % band for the sorties) | resets | refixes "
+             "| bins flagged inconsistent (sorties with any) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name in names:
         rows = [r[name] for r in results]
         z = np.concatenate([r["z"] for r in rows])
@@ -95,7 +98,8 @@ def table(results: list[dict[str, dict]]) -> str:
             f"| {ms([r['alignment'] for r in rows])} | {ms([r['rms'] for r in rows])} / "
             f"{ms([r['mean_sigma'] for r in rows])} / {100 * np.mean([r['within3'] for r in rows]):.0f}% "
             f"| {zrms:.2f} ({lo:.2f}–{hi:.2f}) | {sum(r['resets'] for r in rows)} "
-            f"| {sum(r['refixes'] for r in rows)} |")
+            f"| {sum(r['refixes'] for r in rows)} "
+            f"| {sum(r['inconsistent'] for r in rows)} ({sum(r['inconsistent'] > 0 for r in rows)}) |")
     return "\n".join(lines)
 
 

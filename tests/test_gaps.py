@@ -6,6 +6,8 @@ instant; a gap without INS makes it re-acquire (fix anew, confirm) before bins a
 The Monte-Carlo test checks the re-acquired filter against the truth of a mechanised INS.
 """
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -192,6 +194,32 @@ def test_a_filter_that_believes_its_sensors_too_much_is_flagged_inconsistent(mes
     pts = [e["validity"] for e in events if e["type"] == "profile_point"]
     assert pts.count("inconsistent") > len(pts) / 3
     assert (p.profile_tables()["20"]["validity"] == "inconsistent").sum() >= 5
-    honest = Pipeline(S, [DESIGNS["20"]])
+    honest = Pipeline(S, list(DESIGNS.values()))
     events = [e for i in range(0, len(messages), 200) for e in honest.feed_many([m for _, m in messages[i:i + 200]])]
     assert "inconsistent" not in {e["validity"] for e in events if e["type"] == "profile_point"}
+
+
+def _faulty(messages, kind: str, field: str, change):
+    """A copy of the sortie with ``field`` of every ``kind`` message changed."""
+    out = []
+    for t, m in messages:
+        if m.get_type() == kind:
+            m = copy.copy(m)
+            setattr(m, field, change(getattr(m, field)))
+        out.append((t, m))
+    return out
+
+
+@pytest.mark.parametrize("kind, field, change", [
+    ("VORCAL_LASER_RANGE", "range_m", lambda r: r + 100.0),  # a 1 % range-finder error
+    ("VORCAL_LOS_ANGLES", "azimuth_rad", lambda a: 1.01 * a),  # a 1 % resolver scale error
+], ids=["range_bias", "resolver_scale"])
+def test_a_sensor_fault_is_flagged_inconsistent_by_every_filter(messages, kind, field, change):
+    """Real faults in the data, the shipped filters: the joint NIS of the window leaves its
+    bounds and bins are flagged (the same sortie without the fault flags none, above)."""
+    p = Pipeline(S, list(DESIGNS.values()))
+    msgs = _faulty(messages, kind, field, change)
+    for i in range(0, len(msgs), 200):
+        p.feed_many([m for _, m in msgs[i:i + 200]])
+    for name, tab in p.profile_tables().items():
+        assert (tab["validity"] == "inconsistent").sum() >= 3, name

@@ -19,6 +19,7 @@ import numpy as np
 from . import kalman, model
 from .config import Scenario
 from .filters import FilterDesign, filter_indices, gain_mask, measurement_model, process_constants, process_model
+from .innovations import InnovationWindow
 from .measurements import MeasurementModel, Nav, TargetSight
 
 REACQUIRE_AFTER = 3
@@ -89,6 +90,7 @@ class ErrorStateFilter:
         self._P0_ins = P0[:7, :7].copy()
         self._Phi: np.ndarray | None = None  # the pending transition, see propagate_with
         self._Q: np.ndarray | None = None
+        self.window = InnovationWindow(runs)  # the last laser shots' joint NIS (integrity)
 
     @property
     def name(self) -> str:
@@ -127,6 +129,7 @@ class ErrorStateFilter:
         if np.array_equal(Phi, np.eye(self.n)) and not Q.any():
             return
         self.x, self.P = kalman.predict(self.x, self.P, Phi, Q)
+        self.window.transition(Phi)
 
     # ---------------------------------------------------------------- state in model terms
 
@@ -186,6 +189,7 @@ class ErrorStateFilter:
             K = K * self.mask[self.index][:, None]
         self.x = self.x + np.einsum("rij,rj->ri", K, y * accept)
         self.P = kalman.joseph(self.P, K, Dm, Rm)
+        self.window.correct(K, Dm)
         if not self.design.uses_kind("laser"):  # an absolute fix: nothing else to confirm it with
             self.fix[accept.all(axis=1)] = CONFIRMED
         st = self.stats.by_kind.setdefault(mm.kind, {"updates": 0, "gated": np.zeros(m, int)})
@@ -248,7 +252,7 @@ class ErrorStateFilter:
                 accept = (d2 <= self.threshold) & avail
                 accept[fixing] = avail[fixing]  # a fix defines the position: no prior to gate it on
                 y = np.where(avail, y, 0.0)
-                innovation, nis = y, np.where(accept, d2, 0.0)
+                innovation, nis, D0, S0 = y, np.where(accept, d2, 0.0), D, S
             (Dm, Rm), ym = kalman.select_rows(D, R, accept), y * accept
             K, _ = kalman.gain(P_prior, Dm, Rm)
             if self.mask is not None:
@@ -262,6 +266,9 @@ class ErrorStateFilter:
         self.P = kalman.joseph(P_prior, K, Dm, Rm)
         self.fix[fixing] = UNCONFIRMED
         self.confirmations[fixing] = 0
+        # a confirmed filter's shots enter the integrity window; a fix's NIS is on the 3 km prior
+        counted = accept & (self.fix == CONFIRMED)[:, None]
+        self.window.add(innovation, S0, counted, D0, K, Dm, Rm, P_prior)
         self.stats.fixes += int(fixing.sum())
         rejected = avail & ~accept
         self.streak = np.where(rejected, self.streak + 1, np.where(avail, 0, self.streak))
@@ -320,6 +327,7 @@ class ErrorStateFilter:
         P[:, :7, :7] = self._P0_ins
         self.P[runs] = P
         self.streak[runs] = 0
+        self.window.exclude(runs)
         self.fix[runs] = NO_FIX  # the next complete shot fixes the position again
         if lost:
             self.reacquired[runs] += 1

@@ -263,7 +263,6 @@ class Track:
     filt: ErrorStateFilter
     profile: calibration.Profile
     status: FilterStatus | None = None
-    nis_window: deque = field(default_factory=lambda: deque(maxlen=10))
     history: History | None = None  # offline only: what the smoother needs, compactly
     true_profile_errors: list[float] = field(default_factory=list)
     truth_residual: calibration.Profile | None = None  # binned (error - true station error), in simulation
@@ -676,21 +675,15 @@ class Pipeline:
             if rejected.any():
                 names = ", ".join(n for n, r in zip(model.MEASUREMENTS, rejected, strict=True) if r)
                 self._notice(t, "warning", f"{f.name}-state filter gated an outlier ({names})")
-            if f.confirmed[0]:
-                tr.nis_window.append((f.stats.last_nis[0], int(accept[0].sum())))
-            else:  # a fix's NIS is taken on the 3 km prior: it says nothing of consistency
-                tr.nis_window.clear()
             tr.inconsistent = self._nis_outside(tr)
             self._status(tr, t, lat, lon, alt, true_pos)
 
     @staticmethod
     def _nis_outside(tr: Track) -> bool:
-        """The windowed NIS sum against chi2(dof): outside its two-sided NIS_WINDOW_P bounds?"""
-        if len(tr.nis_window) < NIS_WINDOW_MIN_SHOTS:
-            return False
-        nis = sum(n for n, _ in tr.nis_window)
-        dof = sum(d for _, d in tr.nis_window)
-        if dof == 0:
+        """The joint NIS of the filter's last shots (:mod:`vorcal_link.innovations`) against
+        chi2(dof): outside its two-sided NIS_WINDOW_P bounds?"""
+        nis, dof, shots = (v[0] for v in tr.filt.window.statistic())
+        if shots < NIS_WINDOW_MIN_SHOTS or dof == 0:
             return False
         lo = kalman.gate_threshold((1 - NIS_WINDOW_P) / 2, dof)  # the (1 - p)/2 quantile of chi2(dof)
         hi = kalman.gate_threshold((1 + NIS_WINDOW_P) / 2, dof)
@@ -855,8 +848,7 @@ class Pipeline:
         clat, clon, _ = f.corrected_position(lat, lon, alt)
         bearing, rng = geometry.bearing_and_distance(self.station.lat, self.station.lon, self.station.alt,
                                                      clat[0], clon[0], alt)
-        nis_sum = sum(n for n, _ in tr.nis_window)
-        dof = sum(d for _, d in tr.nis_window)
+        nis_sum, dof, _ = (v[0] for v in f.window.statistic())
         nees = true_err = None
         if true_pos is not None:
             m, n = geometry.radii(lat)
