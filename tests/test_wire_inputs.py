@@ -156,6 +156,50 @@ def test_jammer_reported_as_gnss_lost(mod):
     assert p.integrity.info.state == "ok"  # back after the jammer, nothing excluded
 
 
+def test_aided_points_are_provisional_until_vetted_and_replaced_after_a_spoof(mod):
+    """A GNSS-aided filter's points carry "provisional" while GNSS could still be found spoofed;
+    those older than the rollback window with GNSS consistent count as ok; after a detection
+    the replacement is stated in the GNSS summary (JSON), the report and the dashboard."""
+    from types import SimpleNamespace
+
+    from tui.widgets import aiding_text
+    from vorcal_link import calibration, model
+    from vorcal_link.filters import DESIGNS, FilterDesign
+    from vorcal_link.pipeline import ROLLBACK_S
+    from vorcal_link.process import gnss_lines, markdown, summarise
+
+    designs = [DESIGNS["20"], FilterDesign("20g", model.STATES, uses=("laser", "gnss"))]
+    ok, prov = calibration.VALIDITY.index("ok"), calibration.VALIDITY.index("provisional")
+    s = config.load(overrides={"orbit.circuits": 1.2})
+    p = Pipeline(s, designs)
+    msgs = _with_gnss(mod, s)
+    pts = [e for i in range(0, len(msgs), 200) for e in p.feed_many(msgs[i:i + 200])
+           if e["type"] == "profile_point" and e["binned"]]
+    assert {e["validity"] for e in pts if e["filter"] == "20"} == {"ok"}
+    aided = [e for e in pts if e["filter"] == "20g"]
+    assert {e["validity"] for e in aided} == {"provisional"}
+    t_end = max(e["t"] for e in aided)
+    by = p.tracks["20g"].profile.by_validity
+    old = sum(e["t"] < t_end - ROLLBACK_S - 5 for e in aided)
+    young = sum(e["t"] > t_end - ROLLBACK_S + 5 for e in aided)
+    assert old > 100 and young > 100
+    assert old <= by[:, ok].sum() <= len(aided) - young and by.sum() == len(aided)
+    doc = summarise(p, smoothed=False)
+    assert doc["filters"]["20g"]["provisional_filtered"] > 0 and "fit_filtered" in doc["filters"]["20g"]
+    assert "bins provisional (GNSS-aided" in markdown(doc)
+
+    p = Pipeline(SPOOF, designs)
+    feed(p, _with_gnss(mod, SPOOF))
+    rep = p.integrity.info.replaced["20g"]
+    assert rep["samples_removed"] > 100 and rep["samples_added"] > 100 and rep["at_t"] == p.integrity.info.detected_t
+    assert p.tracks["20g"].profile.by_validity[:, prov].sum() == 0  # replaced, nothing left unvetted
+    summary = p.gnss_summary()
+    assert summary["replaced"]["20g"] == rep
+    assert "were replaced by the laser-only filter's" in " ".join(gnss_lines(summary, p.vor_sources))
+    panel = aiding_text(SimpleNamespace(laser_target=None, vor_source=None, gnss=summary)).plain
+    assert "20g profile since" in panel and "replaced by the laser-only one" in panel
+
+
 SPOOF_SET = {"orbit.circuits": 1.2, "gnss.enabled": True, "faults.gnss_spoof_m": 200.0,
              "faults.gnss_spoof_start_s": 300.0, "faults.gnss_spoof_ramp_s": 300.0}
 

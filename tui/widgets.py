@@ -92,10 +92,15 @@ class ProfilePlot(SafePlot):
                 # the band first, so the estimate is drawn on top of it
                 plt.plot(b, e + sig, marker="braille", color="blue")
                 plt.plot(b, e - sig, marker="braille", color="blue")
-                valid = profile.get("validity", np.full(len(filled), "ok"))[filled] == "ok"
+                validity = profile.get("validity", np.full(len(filled), "ok"))[filled]
+                valid = validity == "ok"
+                provisional = validity == "provisional"  # GNSS not yet vetted: fitted, flagged
                 plt.scatter(b[valid], e[valid], marker="hd", color="cyan")
-                if not valid.all():  # bridged or inconsistent bins: left out of the fit and verdict
-                    plt.scatter(b[~valid], e[~valid], marker="x", color="magenta")
+                if provisional.any():
+                    plt.scatter(b[provisional], e[provisional], marker="hd", color="yellow")
+                bad = ~valid & ~provisional
+                if bad.any():  # bridged or inconsistent bins: left out of the fit and verdict
+                    plt.scatter(b[bad], e[bad], marker="x", color="magenta")
                 # scale to the credible bins: one bin from before the first fix (sigma of
                 # degrees) would otherwise squash the rest; it is still drawn, off the edge
                 credible = sig < max(v for _, v in tolerances) if tolerances else np.isfinite(sig)
@@ -243,6 +248,9 @@ def aiding_text(snap: Snapshot) -> Text:
                                     ("   used by ", "dim"), used if g["state"] != "excluded" else "none", "\n"))
         if g.get("detection_delay_s") is not None:
             t.append(f"  detected {g['detection_delay_s']:.0f} s after the simulated spoof began\n", style="red")
+        for name, r in (g.get("replaced") or {}).items():
+            t.append(f"  {name} profile since {r['since_t']:.0f} s replaced by the laser-only one "
+                     f"({r['samples_removed']} samples out, {r['samples_added']} in)\n", style="yellow")
     return t
 
 
@@ -262,10 +270,13 @@ class SortiePanel(Static):
         )
         if prof is not None and "validity" in prof:
             bad = prof["validity"][prof["count"] > 0]
+            provisional = int((bad == "provisional").sum())
             bad = {v: int((bad == v).sum()) for v in ("bridged", "inconsistent") if (bad == v).any()}
             if bad:  # left out of the fit and the verdict
                 t.append_text(Text.assemble(("not ok   ", "dim"), (", ".join(f"{n} {v}" for v, n in bad.items()),
                                                                    "magenta"), "\n"))
+            if provisional:  # fitted, but GNSS not yet vetted over the rollback window
+                t.append_text(Text.assemble(("GNSS     ", "dim"), (f"{provisional} bins provisional", "yellow"), "\n"))
         t.append_text(aiding_text(snap))
         if snap.paused:
             t.append("PAUSED: press p to resume\n", style="bold yellow")

@@ -17,9 +17,13 @@ import numpy as np
 from .config import CalibrationConfig
 
 HARMONICS = (2, 4, 8)  # duantal, quadrantal, octantal
-VALIDITY = ("ok", "reacquiring", "inconsistent", "bridged")
+VALIDITY = ("ok", "reacquiring", "inconsistent", "bridged", "provisional")
 """A point's or bin's validity (vorcal_link.pipeline says when each applies). A bin is ok only if
 every point in it is; otherwise it takes the state most of its other points had."""
+FITTED = ("ok", "provisional")
+"""Bins the harmonic fit and the tolerance verdict use. A provisional bin (GNSS-aided, GNSS not
+yet vetted over the spoof check's rollback window) is flagged, not left out: GNSS passed its
+check for every point in it."""
 
 
 def wrap_deg(a):

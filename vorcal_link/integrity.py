@@ -12,8 +12,18 @@ reference's corrected position r_ref with covariance P_ref at the fix's instant:
 A fix with d2 above the chi-square(2) quantile of ``1 - FALSE_ALARM`` is not used; ``PERSIST``
 such fixes in a row mean GNSS is spoofed (or broken), and GNSS is then excluded from every filter
 for the rest of the sortie. For two degrees of freedom the quantile has a closed form,
--2 ln(FALSE_ALARM). Until the reference has its first confirmed laser fix nothing can be checked
-("unchecked"), and a receiver reporting no fix for ``LOST_AFTER_S`` is "lost" (jammed).
+-2 ln(FALSE_ALARM).
+
+Successive fixes are not independent tests: the reference moves only at laser shots (30 s) and
+the receiver bias has a 300 s correlation time, so a d2 over the threshold usually stays over
+for many fixes, and "PERSIST in a row" guards against a single wild fix, not against chance. The
+false-alarm probability therefore counts per laser interval, about 37 of them in two circuits:
+at 1e-3 per fix a seeded Monte Carlo (``sim.spoof``) excluded honest GNSS on 3 of 100 sorties.
+At 1e-5 a chi-square(2) reference would give about 4e-4 per sortie; the same Monte Carlo
+excluded it on 1 of 100, 80 s in, while the reference had only three shots (its error is least
+Gaussian then), and the 200 m spoof is still caught within 3 laser shots of exceeding 3 sigma
+(docs/beyond/report.md). Until the reference has its first confirmed laser fix nothing can be
+checked ("unchecked"), and a receiver reporting no fix for ``LOST_AFTER_S`` is "lost" (jammed).
 """
 
 from __future__ import annotations
@@ -25,10 +35,11 @@ import numpy as np
 
 from . import geometry, model
 from .config import Scenario
+from .estimator import ErrorStateFilter
 from .gnss import GnssFix
 
-FALSE_ALARM = 1e-3
-THRESHOLD = -2.0 * math.log(FALSE_ALARM)  # chi-square(2) quantile, 13.8
+FALSE_ALARM = 1e-5
+THRESHOLD = -2.0 * math.log(FALSE_ALARM)  # chi-square(2) quantile, 23.0
 PERSIST = 3
 LOST_AFTER_S = 5.0
 
@@ -49,6 +60,8 @@ class GnssState:
     detected_t: float | None = None
     spoof_start_t: float | None = None  # aircraft time, known only in simulation
     events: list[str] = field(default_factory=list)
+    # per GNSS-aided filter, after a detection: what of its profile the laser-only one replaced
+    replaced: dict[str, dict] = field(default_factory=dict)
 
     @property
     def detection_delay_s(self) -> float | None:
@@ -63,9 +76,40 @@ class GnssState:
 
 
 def horizontal_offset(lat_a, lon_a, lat_b, lon_b, alt) -> np.ndarray:
-    """North, east metres of point a from point b (small offsets, along the surface)."""
+    """North, east metres (..., 2) of point a from point b (small offsets, along the surface)."""
     m, n = geometry.radii(lat_b)
-    return np.array([(lat_a - lat_b) * (m + alt), (lon_a - lon_b) * (n + alt) * math.cos(lat_b)])
+    return np.stack([(lat_a - lat_b) * (m + alt), (lon_a - lon_b) * (n + alt) * np.cos(lat_b)], axis=-1)
+
+
+def disagreement(y: np.ndarray, P_ref_pos: np.ndarray, sigma2: float) -> np.ndarray:
+    """d2 = y^T (P_ref + sigma2 I)^-1 y for offsets y (..., 2) and reference position
+    covariances P_ref_pos (..., 2, 2): chi-square(2) while GNSS is honest."""
+    S = P_ref_pos + sigma2 * np.eye(2)
+    return np.einsum("...i,...i->...", y, np.linalg.solve(S, y[..., None])[..., 0])
+
+
+def gnss_variance(s: Scenario) -> float:
+    """Horizontal GNSS error variance per axis the check allows: white plus bias of the grade."""
+    v = s.gnss.grade_values()
+    return v.white_horizontal_m**2 + v.bias_horizontal_m**2
+
+
+def adopt_reference(f: ErrorStateFilter, ref: ErrorStateFilter, s: Scenario, runs: np.ndarray) -> None:
+    """A GNSS-aided filter ``f`` takes the laser-only reference's estimate and covariance on the
+    states they share, for ``runs`` (bool (runs,)); its other states (the GNSS bias) go back to
+    their prior, uncorrelated. What follows a detected spoof: nothing GNSS taught is kept."""
+    f.flush()
+    ref.flush()
+    names_ref = [ref.space.names[i] for i in ref.index]
+    names = [f.space.names[i] for i in f.index]
+    common = [(i, names_ref.index(nm)) for i, nm in enumerate(names) if nm in names_ref]
+    ia, ib = np.array([a for a, _ in common]), np.array([b for _, b in common])
+    P0 = np.diag(np.diagonal(model.initial_covariance(s)[np.ix_(f.index, f.index)]))
+    x = np.zeros((int(runs.sum()), len(names)))
+    P = np.broadcast_to(P0, (len(x),) + P0.shape).copy()
+    x[:, ia] = ref.x[runs][:, ib]
+    P[:, ia[:, None], ia[None, :]] = ref.P[runs][:, ib[:, None], ib[None, :]]
+    f.x[runs], f.P[runs] = x, P
 
 
 class GnssIntegrity:
@@ -74,8 +118,7 @@ class GnssIntegrity:
     def __init__(self, s: Scenario):
         self.s = s
         self.info = GnssState(grade=s.gnss.grade)
-        v = s.gnss.grade_values()
-        self.sigma2 = v.white_horizontal_m**2 + v.bias_horizontal_m**2
+        self.sigma2 = gnss_variance(s)
         self.streak = 0
         self.last_fix_t: float | None = None
 
@@ -104,8 +147,7 @@ class GnssIntegrity:
         clat, clon, _ = model.corrected_position(x_ref[None], np.array([ins_lat]), np.array([ins_lon]),
                                                  np.array([alt]))
         y = horizontal_offset(fix.lat, fix.lon, float(clat[0]), float(clon[0]), alt)
-        S = P_ref_pos + self.sigma2 * np.eye(2)
-        d2 = float(y @ np.linalg.solve(S, y))
+        d2 = float(disagreement(y, P_ref_pos, self.sigma2))
         info.last_d2, info.last_offset_m = d2, float(np.hypot(*y))
         if d2 <= THRESHOLD:
             self.streak = 0

@@ -39,7 +39,7 @@ from .analysis import cal_sigma_deg
 from .config import Scenario
 from .estimator import REACQUIRE_AFTER, ErrorStateFilter, system_matrix_for
 from .filters import DESIGNS, FilterDesign, ProcessConstants, process_model
-from .integrity import GnssIntegrity
+from .integrity import GnssIntegrity, adopt_reference
 from .smoother import History, Rows
 
 INS_WINDOW_S = 120.0
@@ -52,7 +52,9 @@ OUTAGE_FACTOR = 2.5
 VALIDITY = calibration.VALIDITY
 """Validity of a profile point and bin: ok; reacquiring (no confirmed position fix: not binned);
 inconsistent (the filter's windowed NIS outside its chi-square bounds); bridged (no laser shot
-for longer than an outage, the INS carrying the filter)."""
+for longer than an outage, the INS carrying the filter); provisional (a GNSS-aided filter's
+point while GNSS is fused and the point is younger than ROLLBACK_S: a spoof detected now would
+replace it; it becomes ok when the window passes with GNSS still consistent)."""
 NIS_WINDOW_P = 0.999
 """Two-sided probability of the windowed-NIS bounds: a consistent filter is flagged about once
 in a thousand windows."""
@@ -240,7 +242,7 @@ class ProfilePoint:
     count: int
     true_error_deg: float | None = None
     binned: bool = True
-    validity: str = "ok"  # ok, reacquiring (no confirmed fix), inconsistent, bridged (see VALIDITY)
+    validity: str = "ok"  # ok, reacquiring (no confirmed fix), inconsistent, bridged, provisional (VALIDITY)
 
     def event(self) -> dict:
         return {"type": "profile_point", **self.__dict__}
@@ -697,6 +699,8 @@ class Pipeline:
             return "inconsistent"
         if self.in_outage:
             return "bridged"
+        if self._uses_gnss(tr) and self.gnss_source is not None and not self.integrity.excluded:
+            return "provisional"  # GNSS not yet vetted: a spoof detected within ROLLBACK_S replaces it
         return "ok"
 
     def _note_fix(self, tr: Track, t: float) -> None:
@@ -747,46 +751,41 @@ class Pipeline:
 
     @staticmethod
     def _keep_recent(tr: Track, t, b, e, sg, truth, validity: str) -> None:
+        """Keep samples for ROLLBACK_S; provisional ones that leave the window with GNSS still
+        consistent are vetted: their bins count them as ok from then on."""
         if not len(t):
             return
         tr.recent.append((t, b, e, sg, np.full(len(t), np.nan) if truth is None else truth, validity))
         while tr.recent[0][0][-1] < t[-1] - ROLLBACK_S:
-            tr.recent.popleft()
+            _, ob, oe, osg, _, ov = tr.recent.popleft()
+            _vet(tr.profile, ob, oe, osg, ov)
 
     def _exclude_gnss(self, users: list[Track], reference: Track, t: float) -> None:
         """GNSS was spoofed: each GNSS-aided filter takes the laser-only reference's estimate
         (its GNSS bias states back to their prior), and its last ROLLBACK_S of profile samples
         are replaced by the reference's, so the profile keeps only what the laser supports."""
-        ref = reference.filt
-        ref.flush()
-        x_ref = ref.full_state()[0]
-        names_ref = [ref.space.names[i] for i in ref.index]
         since = t - ROLLBACK_S
         ref_recent = list(reference.recent)
         for tr in users:
-            f = tr.filt
-            f.flush()
-            names = [f.space.names[i] for i in f.index]
-            common = [(i, names_ref.index(nm)) for i, nm in enumerate(names) if nm in names_ref]
-            x = np.zeros(len(names))
-            P = model.initial_covariance(self.s)[np.ix_(f.index, f.index)].copy()  # the bias states' prior
-            P[:len(names), :len(names)] = np.diag(np.diagonal(P))
-            ia, ib = np.array([a for a, _ in common]), np.array([b for _, b in common])
-            x[ia] = x_ref[ref.index][ib]
-            P[np.ix_(ia, ia)] = ref.P[0][np.ix_(ib, ib)]
-            f.x[0], f.P[0] = x, P
+            adopt_reference(tr.filt, reference.filt, self.s, np.ones(1, bool))
+            removed = added = 0
             for rt, rb, re, rs, rtruth, rv in list(tr.recent):
                 keep = rt >= since
                 tr.profile.remove(rb[keep], re[keep], rs[keep], rv)
+                _vet(tr.profile, rb[~keep], re[~keep], rs[~keep], rv)  # older than the window: it stands
+                removed += int(keep.sum())
                 if tr.truth_residual is not None and np.isfinite(rtruth).all():
                     tr.truth_residual.remove(rb[keep], rtruth[keep], rs[keep])
             for rt, rb, re, rs, rtruth, rv in ref_recent:
                 keep = rt >= since
                 tr.profile.add(rb[keep], re[keep], rs[keep], rv)
+                added += int(keep.sum())
                 if tr.truth_residual is not None and np.isfinite(rtruth).all():
                     tr.truth_residual.add(rb[keep], rtruth[keep], rs[keep])
             tr.recent.clear()
             self.gnss_replaced.add(tr.filt.name)
+            self.integrity.info.replaced[tr.filt.name] = {"at_t": t, "since_t": since, "samples_removed": removed,
+                                                          "samples_added": added}
         self._notice(t, "warning", f"GNSS-aided filters ({', '.join(f.filt.name for f in users)}) reset to the "
                                    f"laser-only solution; their last {ROLLBACK_S:.0f} s of profile samples replaced "
                                    "by the laser-only filter's (and their smoothed profile is the laser-only one)")
@@ -1056,6 +1055,13 @@ class Pipeline:
         for name in self.gnss_replaced:
             out[name] = out[self.reference.filt.name]
         return {name: out[name] for name in self.tracks}
+
+
+def _vet(profile: calibration.Profile, b, e, sg, validity: str) -> None:
+    """Provisional samples whose GNSS is now vetted count as ok (the others keep their state)."""
+    if validity == "provisional" and len(b):
+        profile.remove(b, e, sg, "provisional")
+        profile.add(b, e, sg, "ok")
 
 
 PIPELINE_HANDLERS = {

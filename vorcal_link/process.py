@@ -11,7 +11,7 @@ import numpy as np
 
 from . import calibration, plotworker, report
 from .filters import label as filter_label
-from .pipeline import Pipeline
+from .pipeline import ROLLBACK_S, Pipeline
 
 
 def summarise(pipeline: Pipeline, smoothed: bool) -> dict:
@@ -35,9 +35,10 @@ def summarise(pipeline: Pipeline, smoothed: bool) -> dict:
             if tab is None or not np.isfinite(tab["error_deg"]).any():
                 continue
             filled = np.isfinite(tab["error_deg"])
-            ok = filled & (tab["validity"] == "ok")
+            ok = filled & np.isin(tab["validity"], calibration.FITTED)
             entry[f"left_out_{key}"] = {v: int(np.sum(filled & (tab["validity"] == v)))
-                                        for v in calibration.VALIDITY[1:]}
+                                        for v in calibration.VALIDITY if v not in calibration.FITTED}
+            entry[f"provisional_{key}"] = int(np.sum(filled & (tab["validity"] == "provisional")))
             if not ok.any():
                 continue
             fit = calibration.harmonic_fit(tab["bearing_deg"][ok], tab["error_deg"][ok])
@@ -103,6 +104,10 @@ def gnss_lines(g: dict | None, vor_sources: dict) -> list[str]:
         if g.get("detection_delay_s") is not None:
             line += f", {g['detection_delay_s']:.0f} s after the simulated spoof started"
         line += "."
+    for name, r in (g.get("replaced") or {}).items():
+        line += (f" The {name} filter's profile samples from {r['since_t']:.0f} s to the detection at "
+                 f"{r['at_t']:.0f} s ({r['samples_removed']}) were replaced by the laser-only filter's "
+                 f"({r['samples_added']}).")
     return out + [line, ""]
 
 
@@ -154,6 +159,8 @@ def markdown(doc: dict) -> str:
             if left:
                 lines += [f"{sum(left.values())} bins left out of the harmonic fit and the tolerance verdict: "
                           + ", ".join(f"{n} {VALIDITY_WORDS[k]}" for k, n in left.items()) + ".", ""]
+            if f.get(f"provisional_{key}"):
+                lines += [f"{f[f'provisional_{key}']} bins {VALIDITY_WORDS['provisional']}.", ""]
             lines += [f"Alignment {fit['alignment_deg']:+.3f} deg; " + ", ".join(
                           f"{k}-cycle {fit['amplitudes_deg'][k]:.3f} deg at {fit['phases_deg'][k]:.0f} deg"
                           for k in fit["amplitudes_deg"]) + f"; residual rms {fit['residual_rms_deg']:.3f} deg.", ""]
@@ -168,6 +175,9 @@ VALIDITY_WORDS = {
     "reacquiring": "reacquiring (no confirmed position fix)",
     "inconsistent": "inconsistent (the filter's innovations outside their chi-square bounds)",
     "bridged": "bridged (no laser shot for longer than an outage; the INS carried the filter)",
+    "provisional": (f"provisional (GNSS-aided, with GNSS fused in the last {ROLLBACK_S:.0f} s before the end: it "
+                    "passed its check, but a slow spoof is caught only later; fitted and judged, compare the "
+                    "laser-only filter's profile)"),
 }
 
 MODEL_WORDS = {"full": "the full error model (with Coriolis and transport terms)",

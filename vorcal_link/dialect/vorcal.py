@@ -427,8 +427,10 @@ VORCAL_PROFILE_VALIDITY_INCONSISTENT = 2
 enums["VORCAL_PROFILE_VALIDITY"][2] = EnumEntry("VORCAL_PROFILE_VALIDITY_INCONSISTENT", """The filter's windowed normalised innovations lie outside their chi-square bounds.""")
 VORCAL_PROFILE_VALIDITY_BRIDGED = 3
 enums["VORCAL_PROFILE_VALIDITY"][3] = EnumEntry("VORCAL_PROFILE_VALIDITY_BRIDGED", """No laser shot for longer than an outage: the INS carries the filter across.""")
-VORCAL_PROFILE_VALIDITY_ENUM_END = 4
-enums["VORCAL_PROFILE_VALIDITY"][4] = EnumEntry("VORCAL_PROFILE_VALIDITY_ENUM_END", """""")
+VORCAL_PROFILE_VALIDITY_PROVISIONAL = 4
+enums["VORCAL_PROFILE_VALIDITY"][4] = EnumEntry("VORCAL_PROFILE_VALIDITY_PROVISIONAL", """A GNSS-aided filter's point while GNSS is fused and not yet vetted: a spoof detected within the rollback window replaces it with the laser-only filter's; it counts as OK once the window passes with GNSS consistent.""")
+VORCAL_PROFILE_VALIDITY_ENUM_END = 5
+enums["VORCAL_PROFILE_VALIDITY"][5] = EnumEntry("VORCAL_PROFILE_VALIDITY_ENUM_END", """""")
 
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()

@@ -75,7 +75,7 @@
       </entry>
     </enum>
     <enum name="VORCAL_PROFILE_VALIDITY">
-      <description>Whether a profile point may be trusted (the report leaves bins that are not OK out of the harmonic fit and the tolerance verdict).</description>
+      <description>Whether a profile point may be trusted (the report leaves bins that are neither OK nor PROVISIONAL out of the harmonic fit and the tolerance verdict, and flags provisional ones).</description>
       <entry value="0" name="VORCAL_PROFILE_VALIDITY_OK">
         <description>Confirmed position fix, consistent innovations, laser shots arriving.</description>
       </entry>
@@ -87,6 +87,9 @@
       </entry>
       <entry value="3" name="VORCAL_PROFILE_VALIDITY_BRIDGED">
         <description>No laser shot for longer than an outage: the INS carries the filter across.</description>
+      </entry>
+      <entry value="4" name="VORCAL_PROFILE_VALIDITY_PROVISIONAL">
+        <description>A GNSS-aided filter's point while GNSS is fused and not yet vetted: a spoof detected within the rollback window replaces it with the laser-only filter's; it counts as OK once the window passes with GNSS consistent.</description>
       </entry>
     </enum>
   </enums>
