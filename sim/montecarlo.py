@@ -174,26 +174,26 @@ def nees(e: np.ndarray, P: np.ndarray) -> np.ndarray:
 
     P spans many orders of magnitude (3 km position, 1e-7 rad/s drifts), so it is scaled to a
     correlation matrix first: with d = sqrt(diag P), C = P / (d d^T) = L L^T and
-    e^T P^-1 e = |L^-1 (e / d)|^2; L^-1 is formed once per covariance, so a covariance shared
-    by all runs costs one small inverse. A C that is not positive definite falls back to its
+    e^T P^-1 e = |L^-1 diag(1/d) e|^2; that matrix is formed once per covariance, so a covariance
+    shared by all runs costs one small inverse. A C that is not positive definite falls back to its
     pseudo-inverse.
     """
     d = np.sqrt(np.diagonal(P, axis1=-2, axis2=-1))
     C = P / (d[..., :, None] * d[..., None, :])
-    z = e / d
     try:
         L = np.linalg.cholesky(C)
     except np.linalg.LinAlgError:
         lam, V = np.linalg.eigh(C)
         inv = np.where(lam > 1e-12 * lam.max(axis=-1, keepdims=True), 1 / lam, 0.0)
-        u = np.einsum("...ji,...j->...i", V, z)
+        u = np.einsum("...ji,...j->...i", V, e / d)
         return np.sum(inv * u**2, axis=-1)
-    W = np.linalg.inv(L)  # once per covariance, not per error vector
+    W = np.linalg.inv(L) / d[..., None, :]  # L^-1 diag(1/d): once per covariance, not per error vector
     if e.ndim == 3 and P.ndim == 3 and e.shape[1] == P.shape[0]:
         # runs (R, M, n) against one covariance per epoch (M, n, n): M products (R x n)(n x n)
-        u = np.swapaxes(z, 0, 1) @ np.swapaxes(W, -1, -2)
-        return np.sum(u**2, axis=-1).T
-    return np.sum(np.einsum("...ij,...j->...i", W, z) ** 2, axis=-1)
+        u = np.swapaxes(e, 0, 1) @ np.swapaxes(W, -1, -2)
+        return np.einsum("mri,mri->rm", u, u)
+    u = np.einsum("...ij,...j->...i", W, e)
+    return np.einsum("...i,...i->...", u, u)
 
 
 def calibration_error_deg(e_pos: np.ndarray, bearing: np.ndarray, ground_range: np.ndarray) -> np.ndarray:
@@ -514,7 +514,9 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
         for d in designs:
             f = setup.filters[d.name]
             tick(f"runs {a + 1}-{b}: {d.name}-state filter", 0.0)
-            truth_f = x @ f["S"].T  # (runs, M, n) truth on the filter's states
+            S = f["S"]
+            square = S.shape[0] == S.shape[1] and np.array_equal(S, np.eye(len(S)))
+            truth_f = x if square else x @ S.T  # (runs, M, n) truth on the filter's states
             if kind == "linear":
                 lr = linear_filter(y, f["Phi"], f["Qd"], f["D"], f["R"], f["P_prior"], f["gains"], threshold,
                                    f["mask"], f["available"])
