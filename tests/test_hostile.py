@@ -426,9 +426,10 @@ def test_sighup_closes_the_recording_cleanly(tmp_path):
     assert n > 500
 
 
-def test_a_future_signed_packet_on_the_aircrafts_link_id_is_not_silent():
-    """A sender holding the key stamps one packet far ahead on the aircraft's link id: pymavlink
-    then refuses the genuine sender's packets as replays. Counted, and a warning notice says why."""
+def test_a_future_signed_packet_on_the_aircrafts_link_id_cannot_lock_it_out():
+    """A sender holding the key stamps a packet four months ahead on the aircraft's link id.
+    pymavlink alone would then refuse every genuine packet as a replay; it is refused instead
+    (``signing_ahead``), a warning says why, and the genuine sender goes on being accepted."""
     import hashlib
     import socket
 
@@ -447,12 +448,65 @@ def test_a_future_signed_packet_on_the_aircrafts_link_id_is_not_silent():
     try:
         ahead.mav.signing.timestamp += 10**12  # about 4 months ahead, in 10 us units
         link.send(ahead, ahead.mav.attitude_encode(1000, 0.0, 0.0, 0.0, 0, 0, 0))
-        _wait_for(lambda: gw.snapshot().link is not None and gw.snapshot().link.accepted == 1)
+        _wait_for(lambda: gw.snapshot().link is not None and gw.snapshot().link.rejects.get("signing_ahead") == 1)
         for k in range(60):
             link.send(genuine, genuine.mav.attitude_encode(1001 + k, 0.0, 0.0, 0.0, 0, 0, 0))
-        _wait_for(lambda: gw.snapshot().link.rejects.get("replay", 0) == 60)
-        _wait_for(lambda: any("refused as replays" in n["text"] for n in gw.snapshot().notices))
+        _wait_for(lambda: gw.snapshot().link.accepted == 60)
+        _wait_for(lambda: any("ahead of this computer's clock" in n["text"] for n in gw.snapshot().notices))
+        st = gw.snapshot().link
     finally:
         ahead.close()
         genuine.close()
         gw.stop()
+    assert st.rejects == {"signing_ahead": 1}
+
+
+def _signed_pair(port: int, key: bytes):
+    """A receiver on udpin and two signed senders of system 1 on the same link id, the first
+    stamped four months ahead."""
+    rx = link.MavlinkReceiver(link.open_mavlink(f"udpin:127.0.0.1:{port}", signing=link.SigningConfig(key)))
+    ahead, genuine = (link.open_mavlink(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1,
+                                        signing=link.SigningConfig(key)) for _ in range(2))
+    ahead.mav.signing.timestamp += 10**12
+    return rx, ahead, genuine
+
+
+def _send_and_settle(rx, conn, t_ms: int) -> None:
+    """Send one attitude and wait until the receiver has counted it (accepted or refused)."""
+    st = rx.stats()
+    before = st.accepted + sum(st.rejects.values())
+    link.send(conn, conn.mav.attitude_encode(t_ms, 0.0, 0.0, 0.0, 0, 0, 0))
+    _wait_for(lambda: rx.poll(0.02) is not None and
+              rx.stats().accepted + sum(rx.stats().rejects.values()) > before)
+
+
+def test_a_signed_clock_far_ahead_is_adopted_only_on_evidence():
+    """Alone, a sender four months ahead (this computer's clock behind) is adopted after a
+    second of packets, once, and counted. Interleaved with a sender on the present clock it
+    never is: every genuine packet accepted, every one ahead refused."""
+    import hashlib
+    import socket
+    import time
+
+    key = hashlib.sha256(b"shared").digest()
+    rx, ahead, genuine = _signed_pair(_free_port(socket.SOCK_DGRAM), key)
+    try:
+        for k in range(15):  # 1.5 s with the present clock alive
+            _send_and_settle(rx, ahead, 1000 + 2 * k)
+            _send_and_settle(rx, genuine, 1001 + 2 * k)
+            time.sleep(0.1)
+        st = rx.stats()
+        assert st.rejects == {"signing_ahead": 15} and st.accepted == 15
+        assert link.signing_guard(rx.conn).confirmed == []
+        for k in range(8):  # the present clock silent: the one ahead is adopted
+            _send_and_settle(rx, ahead, 2000 + k)
+            time.sleep(0.2)
+        st = rx.stats()
+        guard = link.signing_guard(rx.conn)
+    finally:
+        for c in (ahead, genuine):
+            c.close()
+        rx.close()
+    assert len(guard.confirmed) == 1 and guard.confirmed[0] > 1e6
+    refused = st.rejects["signing_ahead"] - 15
+    assert refused >= link.SIGNING_CONFIRM_PACKETS - 1 and st.accepted - 15 == 8 - refused

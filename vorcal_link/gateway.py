@@ -117,6 +117,7 @@ class Gateway:
         self._last_rx: float | None = None  # when the last accepted message arrived (live links)
         self._conn: Any = None  # a socket opened by start(), handed to the reader thread
         self._replay_notice_at = 50  # replays that raise the next notice (50, then x10)
+        self._ahead_notice_at = 1  # signed packets refused as far ahead: the first, then x10
         self.error: str | None = None
         self.log_stats: logs.LogStats | None = None
         self.rejects = link.RejectCounter()
@@ -308,15 +309,34 @@ class Gateway:
 
     def _replay_notice(self) -> None:
         rx = self._receiver
-        replays = 0 if rx is None else rx.rejects.get("replay", 0)
+        if rx is None:
+            return
+        replays = rx.rejects.get("replay", 0)
         if replays >= self._replay_notice_at:
             # correctly signed yet refused, in numbers: a sender on the same link id stamped
-            # ahead of the genuine one (pymavlink keeps the newest) locks it out; say so
+            # a little ahead of the genuine one (pymavlink keeps the newest); say so
             self._replay_notice_at = replays * 10
             with self._lock:
                 self._notice("warning", f"{replays} correctly signed packets refused as replays: a sender on the "
                                         "same signing link id stamped ahead of this one (a clock set ahead, or a "
-                                        "recording replayed); restart the gateway once that sender is gone")
+                                        "recording replayed)")
+        ahead = rx.rejects.get("signing_ahead", 0)
+        if ahead >= self._ahead_notice_at:
+            self._ahead_notice_at = ahead * 10
+            with self._lock:
+                self._notice("warning", f"{ahead} correctly signed packets refused: stamped more than "
+                                        f"{link.SIGNING_AHEAD_S:g} s ahead of this computer's clock (a sender's "
+                                        "clock set ahead, or a replayed recording); accepted only if they go on for "
+                                        f"{link.SIGNING_CONFIRM_S:g} s with nothing on the present clock")
+        guard = link.signing_guard(rx.conn)
+        if guard is not None and guard.confirmed:
+            moved, guard.confirmed = guard.confirmed, []
+            with self._lock:
+                for s_ahead in moved:
+                    self._notice("warning", f"signing timestamps adopted {s_ahead:.0f} s ahead of this computer's "
+                                            "clock: every signed packet was that far ahead for "
+                                            f"{link.SIGNING_CONFIRM_S:g} s (this clock is behind, or the sender's "
+                                            "ahead)")
 
     def _perimeter_notices(self) -> None:
         """Say what the source policy and the time base did: a lock taken, a foreign source

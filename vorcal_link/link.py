@@ -16,6 +16,7 @@ import re
 import select
 import selectors
 import socket
+import struct
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -226,19 +227,103 @@ def _signature_valid(key: bytes, frame: bytes) -> bool:
     return hashlib.sha256(key + frame[:-6]).digest()[:6] == frame[-6:]
 
 
+SIGNING_EPOCH_UNIX = 1_420_070_400  # 2015-01-01 00:00 UTC: MAVLink's signing timestamps count from here
+SIGNING_AHEAD_S = 10.0
+"""How far ahead of this computer's clock a signing timestamp may be before it needs evidence."""
+SIGNING_CONFIRM_S = 1.0
+SIGNING_CONFIRM_PACKETS = 3
+
+
+@dataclass
+class AheadGuard:
+    """Keeps one signed packet stamped far ahead from locking the genuine sender out.
+
+    MAVLink 2 refuses a signed packet that is not newer than the last one of its
+    (link id, system, component) stream, and pymavlink also moves its own timestamp to the
+    newest one it accepted. One correctly signed packet stamped months ahead (a sender with a
+    clock set wrong, a recording of such a sender replayed) would then make every genuine
+    packet a replay until restart. So a signing timestamp more than ``SIGNING_AHEAD_S`` ahead of
+    this computer's clock (plus any offset adopted before) is refused as ``signing_ahead`` and
+    not stored, unless it is confirmed as the time rule confirms a clock jump: correctly signed
+    packets ahead for ``SIGNING_CONFIRM_S`` of receive time, at least ``SIGNING_CONFIRM_PACKETS``
+    of them, their timestamps moving forward, and no in-bound signed packet accepted meanwhile.
+    Then the offset is adopted (this computer's clock was behind, or the genuine sender's
+    ahead) and counted in ``confirmed``. A forger with the key has to silence the genuine sender.
+    """
+
+    ahead_s: float = SIGNING_AHEAD_S
+    confirm_s: float = SIGNING_CONFIRM_S
+    confirm_packets: int = SIGNING_CONFIRM_PACKETS
+    offset: int = 0  # adopted, in signing units (10 us)
+    confirmed: list[float] = field(default_factory=list)  # adopted offsets, s (the caller may take them)
+    refused: int = 0
+    clock: Callable[[], float] = time.time
+    _since: float | None = None  # monotonic time of the first packet of the current candidate
+    _count: int = 0
+    _last_ts: int = 0
+    _last_sig: bytes = b""
+
+    def now_ts(self) -> int:
+        return int((self.clock() - SIGNING_EPOCH_UNIX) * 100_000) + self.offset
+
+    def judge(self, key: bytes, msgbuf: bytearray) -> bool:
+        """True if the frame's signing timestamp may go to pymavlink's check."""
+        tlow, thigh = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+        ts = tlow + (thigh << 32)
+        now = self.now_ts()
+        if ts <= now + self.ahead_s * 100_000:
+            return True
+        if not _signature_valid(key, bytes(msgbuf)):
+            return True  # not ours to judge: pymavlink refuses it as a bad signature
+        mono = time.monotonic()
+        if self._since is None or ts <= self._last_ts:
+            self._since, self._count = mono, 0  # a new candidate (or one going backwards: start again)
+        self._count += 1
+        self._last_ts = ts
+        if self._count >= self.confirm_packets and mono - self._since >= self.confirm_s:
+            self.offset += ts - now
+            self.confirmed.append((ts - now) / 100_000)
+            del self.confirmed[:-16]
+            self._since = None
+            return True
+        self.refused += 1
+        self._last_sig = bytes(msgbuf[-6:])
+        return False
+
+    def accepted_in_bound(self) -> None:
+        self._since = None  # the current clock is alive: what was ahead was no new clock
+
+    def refused_frame(self, frame: bytes) -> bool:
+        """True if ``frame`` is the one this guard refused last (for the reject reason)."""
+        return bool(self._last_sig) and frame[-6:] == self._last_sig
+
+
+def signing_guard(conn: Any) -> AheadGuard | None:
+    """The connection's :class:`AheadGuard` (None when it does not verify signatures)."""
+    return getattr(getattr(getattr(conn, "mav", None), "signing", None), "vorcal_guard", None)
+
+
 def _harden_signature_check(mav: Any) -> None:
-    """Stop a forged packet from advancing a stream's replay timestamp.
+    """Stop a forged or far-ahead packet from advancing a stream's replay timestamp.
 
     pymavlink 2.4.50 stores the packet's timestamp for its (link, sysid, compid) stream before
     it compares the signature, so one packet with a wrong key and a far-future timestamp would
-    make every later genuine packet look like a replay. We undo that store on failure.
+    make every later genuine packet look like a replay. We undo that store on failure. A
+    correctly signed packet far ahead goes through the :class:`AheadGuard` first (one per
+    signing state, so every parser of a link shares it).
     """
     if getattr(mav, "_vorcal_hardened", False):
         return
     original = mav.check_signature
+    signing = mav.signing
+    if getattr(signing, "vorcal_guard", None) is None:
+        signing.vorcal_guard = AheadGuard()
+    guard: AheadGuard = signing.vorcal_guard
 
     def check_signature(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
-        streams = mav.signing.stream_timestamps
+        if not guard.judge(bytes(signing.secret_key), msgbuf):
+            return False
+        streams = signing.stream_timestamps
         key = (msgbuf[-13], src_system, src_component)
         before = streams.get(key)
         ok = bool(original(msgbuf, src_system, src_component))
@@ -247,6 +332,8 @@ def _harden_signature_check(mav: Any) -> None:
                 streams.pop(key, None)
             else:
                 streams[key] = before
+        else:
+            guard.accepted_in_bound()
         return ok
 
     mav.check_signature = check_signature
@@ -440,10 +527,12 @@ def _classify_bad_data(msg: Any, signing: Any) -> str:
         if not signed:
             return "unsigned"
         key = getattr(signing, "secret_key", None)
-        # A correct signature that was still refused failed the timestamp test: a replay.
-        return (
-            "replay" if key is not None and _signature_valid(bytes(key), frame) else "bad_signature"
-        )
+        if key is None or not _signature_valid(bytes(key), frame):
+            return "bad_signature"
+        guard = getattr(signing, "vorcal_guard", None)
+        if guard is not None and guard.refused_frame(frame):
+            return "signing_ahead"
+        return "replay"  # a correct signature that was still refused failed the timestamp test
     if "length" in reason.lower():
         return "bad_length"
     return "bad_crc_or_frame"

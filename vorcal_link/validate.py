@@ -41,6 +41,7 @@ REJECT_REASONS = (
     "unsigned",
     "bad_signature",
     "replay",
+    "signing_ahead",
     "unknown_id",
     "non_finite",
     "out_of_range",
