@@ -219,6 +219,153 @@ def test_process_reports_other_sources(sortie_tlog, tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------
+# the first-heard lock: provisional until a system shows itself the aircraft
+# ---------------------------------------------------------------------------------------------
+
+
+def _forged_first(src: Path, dst: Path, s, *, heartbeat: int | None = None) -> None:
+    """The sortie with a forged attitude and position (system 2, turned 2 deg about the
+    station) written before the aircraft's first packet, after a HEARTBEAT of MAV_TYPE
+    ``heartbeat`` from system 2 if given."""
+    import math
+
+    dec = MOD.MAVLink(None)
+    evil = MOD.MAVLink(None, srcSystem=2, srcComponent=1)
+    recs = list(logs.open_log(src))
+    msgs = [dec.decode(bytearray(r.raw)) for r in recs]
+    att = next(m for m in msgs if m.get_type() == "ATTITUDE")
+    pos = next(m for m in msgs if m.get_type() == "GLOBAL_POSITION_INT")
+    lat, lon = _rotate_about_station(s, pos.lat, pos.lon, 2.0)
+    forged = [MOD.MAVLink_attitude_message(att.time_boot_ms, att.roll, att.pitch,
+                                           math.remainder(att.yaw + math.radians(2.0), 2 * math.pi), 0, 0, 0),
+              MOD.MAVLink_global_position_int_message(pos.time_boot_ms, lat, lon, pos.alt, pos.relative_alt,
+                                                      pos.vx, pos.vy, pos.vz, pos.hdg)]
+    if heartbeat is not None:
+        forged.insert(0, MOD.MAVLink_heartbeat_message(heartbeat, 8, 0, 0, 4, 3))
+    with logs.TlogWriter(dst) as w:
+        for m in forged:
+            w.write(bytes(m.pack(evil)), recs[0].t_unix_s)
+            evil.seq = (evil.seq + 1) % 256
+        for r in recs:
+            w.write(r.raw, r.t_unix_s)
+
+
+def _profile_equal(a, b) -> bool:
+    """Same bins, same errors (to rounding: a log read in other batches sums in another order)."""
+    import numpy as np
+
+    ta, tb = a.pipeline.profile_tables(), b.pipeline.profile_tables()
+    return all(np.array_equal(ta[n]["count"], tb[n]["count"]) and
+               np.allclose(ta[n]["error_deg"], tb[n]["error_deg"], rtol=0, atol=1e-9, equal_nan=True) for n in ta)
+
+
+def test_a_forged_pair_sent_first_cannot_take_the_sortie(sortie_tlog, tmp_path):
+    """System 2 sends one attitude and position (and a ground station's heartbeat) before the
+    aircraft: it is heard first and locked on, provisionally; the aircraft's heartbeat of a
+    fixed wing with its attitude and position moves the lock, what system 2 sent is dropped,
+    and the profile is the clean sortie's bin for bin."""
+    from vorcal_link import config
+    from vorcal_link.gateway import Gateway
+
+    s = config.load(overrides={"orbit.circuits": 0.3})
+    bad = tmp_path / "first.tlog"
+    _forged_first(sortie_tlog, bad, s, heartbeat=6)  # MAV_TYPE_GCS: no aircraft
+    gw, clean = Gateway(s, str(bad)), Gateway(s, str(sortie_tlog))
+    gw.run()
+    clean.run()
+    texts = [n["text"] for n in gw.snapshot().notices]
+    assert any("locked on aircraft system 2 (the first heard" in t for t in texts)  # the old rule's lock
+    assert any("locked on system 1 instead of 2" in t for t in texts)
+    assert gw.source.describe() == "1" and gw.snapshot().link.rejects == {}
+    assert int((gw.pipeline.profile_tables()["20"]["count"] > 0).sum()) >= 10
+    assert _profile_equal(gw, clean)
+    r = run_cli("process", str(bad), "--out", str(tmp_path / "rep"))  # the same through the CLI
+    assert r.returncode == 0, r.stderr
+    assert "locked on system 1 instead of 2" in (tmp_path / "rep" / "summary.md").read_text()
+
+
+def test_a_full_imitation_sent_first_keeps_the_lock_and_says_whom_it_refuses(sortie_tlog, tmp_path):
+    """What an unsigned link cannot stop: a system that imitates an aircraft fully (a fixed
+    wing's heartbeat, attitude and position) before the real one keeps the lock; the real
+    aircraft is refused, counted and named, so --source is the remedy, as the notice says."""
+    from vorcal_link import config
+    from vorcal_link.gateway import Gateway
+
+    s = config.load(overrides={"orbit.circuits": 0.3})
+    bad = tmp_path / "imitation.tlog"
+    _forged_first(sortie_tlog, bad, s, heartbeat=1)
+    gw = Gateway(s, str(bad))
+    gw.run()
+    assert gw.source.describe() == "2" and (1, 1) in gw.source.others
+    assert any("system 1:1 ignored" in n["text"] for n in gw.snapshot().notices)
+    fixed, clean = Gateway(s, str(bad), source="1"), Gateway(s, str(sortie_tlog))
+    fixed.run()
+    clean.run()
+    assert _profile_equal(fixed, clean) and fixed.snapshot().link.rejects == {"other_source": 2}
+
+
+def test_a_lock_without_heartbeats_becomes_final_with_a_notice():
+    """A system that never sends a flying vehicle's heartbeat keeps the first-heard lock once
+    the window has passed (no later system can then take it), and a warning says so."""
+    from vorcal_link.source import LOCK_WINDOW_S, SourcePolicy
+
+    mav = MOD.MAVLink(None, srcSystem=3, srcComponent=1)
+    other = MOD.MAVLink(None, srcSystem=4, srcComponent=1)
+    p = SourcePolicy()
+
+    def att(m, t):
+        msg = m.attitude_encode(int(t * 1000), 0.0, 0.0, 0.0, 0, 0, 0)
+        msg.pack(m)
+        return msg
+
+    assert p.admit(3, 1, True, att(mav, 0.0), 0.0) and p.provisional
+    assert p.admit(3, 1, True, att(mav, LOCK_WINDOW_S + 1), LOCK_WINDOW_S + 1) and not p.provisional
+    assert any("sent no heartbeat of a flying vehicle" in t for _, t in p.take_notices())
+    p.heartbeat(4, 1, LOCK_WINDOW_S + 2)  # a fixed wing, too late
+    assert not p.admit(4, 1, True, att(other, LOCK_WINDOW_S + 2), LOCK_WINDOW_S + 2)
+    assert p.describe() == "3" and p.released == []
+
+
+def test_a_forged_pair_first_on_a_live_tcp_link():
+    """The same over real sockets: a forger connects to tcpin first and sends its pair; the
+    simulator then flies on a second connection. The gateway ends on the aircraft, the profile
+    fills and stays within 3 sigma of the truth."""
+    import socket
+
+    from sim.station import station_error_deg
+    from vorcal_link import config
+    from vorcal_link.gateway import Gateway
+
+    s = config.load(overrides={"orbit.circuits": 0.3})
+    port = _free_port(socket.SOCK_STREAM)
+    gw = Gateway(s, f"tcpin:127.0.0.1:{port}", truth_profile=lambda b: station_error_deg(b, s))
+    gw.start()
+    evil = MOD.MAVLink(None, srcSystem=2, srcComponent=1)
+    forger = socket.create_connection(("127.0.0.1", port), timeout=5)
+    try:
+        forger.sendall(bytes(evil.attitude_encode(1_200_000, 0.0, 0.0, 0.5, 0, 0, 0).pack(evil)) +
+                       bytes(evil.global_position_int_encode(1_200_000, 600_000_000, 110_000_000, 1_000_000,
+                                                             800_000, 0, 0, 0, 0).pack(evil)))
+        _wait_for(lambda: gw.snapshot().link is not None and gw.snapshot().link.accepted == 2)
+        assert gw.source.describe() == "2"
+        sim = subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"tcp:127.0.0.1:{port}",
+                                "--rate", "max", "--set", "orbit.circuits=0.3"], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, cwd=ROOT)
+        assert sim.wait(300) == 0
+        sent = int(re.search(r"sent (\d+) messages", sim.stderr.read().decode()).group(1))
+        _wait_for(lambda: gw.snapshot().link.accepted == sent + 2, timeout=120)
+        gw.wait_idle(0.3)
+        snap = gw.snapshot()
+    finally:
+        forger.close()
+        gw.stop()
+    assert gw.source.describe() == "1" and snap.link.rejects == {}
+    assert any("locked on system 1 instead of 2" in n["text"] for n in snap.notices)
+    frac, filled = _within_3_sigma(gw.pipeline)
+    assert filled >= 10 and frac >= 0.95
+
+
+# ---------------------------------------------------------------------------------------------
 # tcpin, liveness
 # ---------------------------------------------------------------------------------------------
 

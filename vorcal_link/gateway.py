@@ -25,7 +25,7 @@ from .errors import VorcalError
 from .filters import FilterDesign
 from .pipeline import PIPELINE_HANDLERS, FilterStatus, Pipeline
 from .source import SourcePolicy
-from .validate import ValidatorState, screen
+from .validate import ValidatorState, aircraft_types, screen, screen_released
 
 # what the pipeline reads from a log (and the asv-soft wrapper around some of it); everything
 # else is skipped undecoded
@@ -95,8 +95,12 @@ class Gateway:
         self.s, self.url = s, url
         self.spec = link.parse_connection(url)
         self.signing = signing
-        self.pipeline = Pipeline(s, designs, keep_history=keep_history, truth_profile=truth_profile,
-                                 gnss_global_source=gnss_global_source)
+        def new_pipeline() -> Pipeline:
+            return Pipeline(s, designs, keep_history=keep_history, truth_profile=truth_profile,
+                            gnss_global_source=gnss_global_source)
+
+        self._new_pipeline = new_pipeline  # a fresh one when the source lock moves
+        self.pipeline = new_pipeline()
         self.salvage = salvage
         self.replay_rate = replay_rate
         self.on_event = on_event
@@ -269,6 +273,9 @@ class Gateway:
                 reason = screen(msg, self.validator, self.source, rec.t_unix_s)
                 if reason:
                     self.rejects.reject(reason)
+                if self.source.released:  # the lock moved: what the new aircraft sent meanwhile
+                    batch.extend(screen_released(self.validator, self.source, self.rejects))
+                if reason:
                     continue
                 self.rejects.accept(msg.get_type())
                 batch.append((rec.t_unix_s, msg))
@@ -294,8 +301,10 @@ class Gateway:
         The lock is taken per chunk of messages, so a display's snapshot never waits long.
         """
         self._record_only(batch)
-        self._perimeter_notices()
+        moved_from = self._perimeter_notices()
         self._held.extend(batch)
+        if moved_from is not None:
+            self._restart_for_new_source(moved_from)
         if self._pause.is_set():
             if not self.spec.is_file:
                 return  # keep reading the socket; the held messages are processed on resume
@@ -338,9 +347,22 @@ class Gateway:
                                             f"{link.SIGNING_CONFIRM_S:g} s (this clock is behind, or the sender's "
                                             "ahead)")
 
-    def _perimeter_notices(self) -> None:
-        """Say what the source policy and the time base did: a lock taken, a foreign source
-        refused, a sender's clock re-based (then samples on the old clock are dropped)."""
+    def _restart_for_new_source(self, old: int) -> None:
+        """The lock moved off system ``old`` (it sent aircraft data first, the new one showed
+        itself the aircraft): drop what ``old`` sent and start the filters afresh."""
+        aircraft = aircraft_types()
+        self._held = [(t, m) for t, m in self._held if not (m.get_srcSystem() == old and m.get_type() in aircraft)]
+        with self._lock:
+            fresh = self._new_pipeline()
+            fresh.notice_counts.update(self.pipeline.notice_counts)
+            self.pipeline = fresh
+            self._track.clear()
+
+    def _perimeter_notices(self) -> int | None:
+        """Say what the source policy and the time base did: a lock taken or moved, a foreign
+        source refused, a sender's clock re-based (then samples on the old clock are dropped).
+        Returns the system the lock moved off, if it moved."""
+        moved, self.source.relocked = self.source.relocked, None
         for level, text in self.source.take_notices():
             with self._lock:
                 self._notice(level, text)
@@ -357,6 +379,7 @@ class Gateway:
                     for ev in self.pipeline.feed_many(msg for _, msg in held):
                         self._publish(ev)
                     self.pipeline.restart_clock()
+        return None if moved is None else moved[0]
 
     def _record_only(self, batch: list[tuple[float, Any]]) -> None:
         for t, msg in batch:

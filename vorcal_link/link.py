@@ -28,7 +28,7 @@ from vorcal_link import asv_sdr, dialect
 from vorcal_link.errors import VorcalError
 from vorcal_link.loss import LossCounter
 from vorcal_link.source import SourcePolicy
-from vorcal_link.validate import REJECT_REASONS, RejectCounter, ValidatorState, screen, validate
+from vorcal_link.validate import REJECT_REASONS, RejectCounter, ValidatorState, screen, screen_released, validate
 
 __all__ = [
     "REJECT_REASONS",
@@ -963,6 +963,12 @@ class MavlinkReceiver:
                 reason = "bad_crc_or_frame"
             if reason is not None:
                 self.rejects.reject(reason)
+            if self.source.released:  # the lock moved: what the new aircraft sent meanwhile
+                for rt, rm in screen_released(self.validator, self.source, self.rejects):
+                    self._count_rate(rm.get_type(), rt)
+                    if self.types is None or rm.get_type() in self.types:
+                        out.append((rt, rm))
+            if reason is not None:
                 return False
         self.rejects.accept(mtype)
         self._count_rate(mtype, t)

@@ -32,6 +32,7 @@ __all__ = [
     "Rule",
     "ValidatorState",
     "screen",
+    "screen_released",
     "validate",
 ]
 
@@ -369,6 +370,8 @@ def screen(msg: Any, state: ValidatorState, source: SourcePolicy | None, rx_t: f
     foreign sender's packets never touch the locked aircraft's time base."""
     rule = RULES.get(msg.get_type())
     if rule is None:
+        if source is not None and source.provisional_or_open and msg.get_type() == "HEARTBEAT":
+            source.heartbeat(msg.get_srcSystem(), msg.type, rx_t)
         return None
     if rule.check is not None:
         if _bad_length(msg):
@@ -377,8 +380,28 @@ def screen(msg: Any, state: ValidatorState, source: SourcePolicy | None, rx_t: f
         if reason is not None:
             return reason
     if source is not None and rule.aircraft and not source.admit(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                                 rule.locks):
+                                                                 rule.locks, msg, rx_t):
         return "other_source"
     if rule.time_field is None:
         return None
     return state.judge_time(msg, rule, rx_t)
+
+
+def screen_released(state: ValidatorState, source: SourcePolicy, counter: RejectCounter) -> list[tuple[float, Any]]:
+    """After the source policy moved its lock: the new aircraft's messages it held, judged on
+    time now (they were refused before the time step), counted in ``counter`` (their
+    ``other_source`` refusals taken back); returns those accepted, in order."""
+    held, unrefused = source.take_released()
+    counter.reject("other_source", -unrefused)
+    if counter["other_source"] <= 0:
+        del counter["other_source"]
+    out = []
+    for t, msg in held:
+        rule = RULES[msg.get_type()]
+        reason = None if rule.time_field is None else state.judge_time(msg, rule, t)
+        if reason is not None:
+            counter.reject(reason)
+            continue
+        counter.accept(msg.get_type())
+        out.append((t, msg))
+    return out
