@@ -99,20 +99,22 @@ def test_a_gap_cannot_make_sigma_collapse(messages, baseline):
     assert sigma["20"][after[0]] > 1.3 * baseline[0]["20"][after[0]]
 
 
-def test_reacquired_filter_is_not_overconfident_monte_carlo():
+@pytest.mark.parametrize("name", ["20", "10"])
+def test_reacquired_filter_is_consistent_monte_carlo(name):
     """200 runs of the mechanised INS, one circuit; shots 6 to 9 are lost with the INS data
     (a 120 s gap), the filter re-acquires, then fixes anew. After the new fix is confirmed,
-    the run-average position NEES stays below its 99 % upper bound at every shot (the
-    re-opened covariance is conservative by design, so the lower bound is not asked for), and
-    every run re-confirmed without divergence."""
+    the run-average position NEES stays inside its two-sided 99 % band at every shot, and
+    every run re-confirmed without divergence. (The full-state NEES falls below its band for a
+    few shots after the re-opening: velocity and tilt go back to their P0, conservative by
+    design, and the position fix does not tell them.)"""
     s = Scenario().replace(**{"orbit.circuits": 1.0, "sim.seed": 21})
     runs = 200
     data = simulate(s, runs, np.random.default_rng(21), truth="nonlinear")
-    fs = filter_series(s, data.traj, DESIGNS["20"])
+    fs = filter_series(s, data.traj, DESIGNS[name])
     Phi, Qd = interval_transitions(fs.Phi, fs.Qd, data.epochs)
-    f = ErrorStateFilter(s, DESIGNS["20"], runs=runs)
+    f = ErrorStateFilter(s, DESIGNS[name], runs=runs)
     lost = range(6, 10)
-    _, hi = nees_bounds(runs, 2)
+    lo, hi = nees_bounds(runs, 2)
     checked = 0
     for m, k in enumerate(data.epochs):
         f.propagate_with(Phi[m], Qd[m])
@@ -126,7 +128,7 @@ def test_reacquired_filter_is_not_overconfident_monte_carlo():
             e = data.x_true[:, k, :2] - f.x[:, :2]
             v = nees(e, f.P[:, :2, :2])
             assert v.max() < 27.6  # no run far outside its covariance (1e-6 for chi2(2))
-            assert v.mean() <= hi, (m, v.mean(), hi)
+            assert lo <= v.mean() <= hi, (m, v.mean(), lo, hi)
             checked += 1
     assert checked >= 6
 
