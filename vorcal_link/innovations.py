@@ -22,96 +22,94 @@ optimal gain, the masked rows of P D^T for a consider filter), is carried by eve
 
 from __future__ import annotations
 
-from collections import deque
-from dataclasses import dataclass
-
 import numpy as np
 
 WINDOW_SHOTS = 10
 """Shots in the window: 30 s apart, five minutes of innovations."""
 
 
-@dataclass
-class _Shot:
-    y: np.ndarray  # (runs, m) innovation, zero where not counted
-    S: np.ndarray  # (runs, m, m) its covariance on the prior
-    counted: np.ndarray  # (runs, m) components that enter the statistic
-    G: np.ndarray  # (runs, n, m) Cov(current error, y)
-    cross: list[np.ndarray]  # Cov(y, y_j) (runs, m, m_j) with each earlier shot j still in the window
-
-
 class InnovationWindow:
-    """The last :data:`WINDOW_SHOTS` shots of a filter (all runs at once) and their joint NIS."""
+    """The last :data:`WINDOW_SHOTS` shots of a filter (all runs at once) and their joint NIS.
+
+    Kept stacked, oldest shot first: the innovations Y (runs, M), the components that count
+    (runs, M), Sigma (runs, M, M) and G (runs, n, M), one column per component, so a transition
+    or an update is one product for the whole window."""
 
     def __init__(self, runs: int, size: int = WINDOW_SHOTS):
-        self.shots: deque[_Shot] = deque()
         self.runs, self.size = runs, size
+        self.sizes: list[int] = []  # components per shot in the window
+        self.Y = np.zeros((runs, 0))
+        self.on = np.zeros((runs, 0), bool)
+        self.Sigma = np.zeros((runs, 0, 0))
+        self.G: np.ndarray | None = None
+
+    @property
+    def shots(self) -> int:
+        return len(self.sizes)
 
     def transition(self, Phi: np.ndarray) -> None:
         """The error moved by Phi (n, n) or (runs, n, n): G <- Phi G."""
-        for sh in self.shots:
-            sh.G = Phi @ sh.G
+        if self.sizes:
+            self.G = Phi @ self.G
 
     def correct(self, K: np.ndarray, D: np.ndarray) -> None:
         """An update with gain K (runs, n, m') on rows D (runs, m', n): G <- (I - K D) G."""
-        for sh in self.shots:
-            sh.G = sh.G - K @ (D @ sh.G)
+        if self.sizes:
+            self.G = self.G - K @ (D @ self.G)
 
     def add(self, y, S, counted, D, K, Dm, Rm, P_prior) -> None:
         """Shot k: its innovation y (runs, m) with covariance S on the prior, the Jacobian D it was
         taken with, and the update that followed (gain K on the accepted rows Dm, Rm of the prior
         P_prior). Call instead of :meth:`correct` for this update."""
-        cross = [D @ sh.G for sh in self.shots]
+        runs, m = y.shape
+        if self.G is None:
+            self.G = np.zeros((runs, P_prior.shape[-1], 0))
+        C = D @ self.G  # (runs, m, M): Cov(y_k, each earlier component)
         self.correct(K, Dm)
-        KDm = K @ Dm
-        G = P_prior @ np.swapaxes(Dm, -1, -2) - KDm @ P_prior @ np.swapaxes(Dm, -1, -2) - K @ Rm
-        self.shots.append(_Shot(np.where(counted, y, 0.0), S, counted.copy(), G, cross))
-        while len(self.shots) > self.size:
-            self.shots.popleft()
-            for i, sh in enumerate(self.shots):  # shot i reaches back at most to shot 0
-                if len(sh.cross) > i:
-                    sh.cross.pop(0)
+        PDt = P_prior @ np.swapaxes(Dm, -1, -2)
+        Gk = PDt - K @ (Dm @ PDt) - K @ Rm  # Cov(e_k^+, y_k) = (I - K D) P D^T - K R
+        M = self.Y.shape[1]
+        Sigma = np.empty((runs, M + m, M + m))
+        Sigma[:, :M, :M] = self.Sigma
+        Sigma[:, M:, :M] = C
+        Sigma[:, :M, M:] = np.swapaxes(C, -1, -2)
+        Sigma[:, M:, M:] = S
+        self.Sigma = Sigma
+        self.Y = np.concatenate([self.Y, np.where(counted, y, 0.0)], axis=1)
+        self.on = np.concatenate([self.on, counted], axis=1)
+        self.G = np.concatenate([self.G, Gk], axis=2)
+        self.sizes.append(m)
+        if len(self.sizes) > self.size:
+            drop = self.sizes.pop(0)
+            self.Y, self.on = self.Y[:, drop:], self.on[:, drop:]
+            self.Sigma, self.G = self.Sigma[:, drop:, drop:], self.G[:, :, drop:]
 
     def exclude(self, runs: np.ndarray) -> None:
         """Leave ``runs`` (bool (runs,)) out of every shot now in the window (a re-opened filter)."""
-        for sh in self.shots:
-            sh.counted[runs] = False
-            sh.y[runs] = 0.0
+        self.on[runs] = False
+        self.Y[runs] = 0.0
 
     def clear(self) -> None:
-        self.shots.clear()
+        self.__init__(self.runs, self.size)
 
     def stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The window's innovations Y (runs, M) in time order, their joint covariance Sigma
         (runs, M, M) and the mask (runs, M) of the components that count."""
-        runs = self.runs
-        sizes = [sh.y.shape[1] for sh in self.shots]
-        start = np.concatenate([[0], np.cumsum(sizes)])
-        total = int(start[-1])
-        Sigma = np.zeros((runs, total, total))
-        for k, sh in enumerate(self.shots):
-            a, b = start[k], start[k + 1]
-            Sigma[:, a:b, a:b] = sh.S
-            first = k - len(sh.cross)  # the earliest shot its cross terms still reach
-            for j, C in enumerate(sh.cross, first):
-                c, d = start[j], start[j + 1]
-                Sigma[:, a:b, c:d] = C
-                Sigma[:, c:d, a:b] = np.swapaxes(C, -1, -2)
-        Y = np.concatenate([sh.y for sh in self.shots], axis=1)
-        on = np.concatenate([sh.counted for sh in self.shots], axis=1)
-        return Y, Sigma, on
+        return self.Y, self.Sigma, self.on
 
     def statistic(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per run: Y^T Sigma^-1 Y over the counted components of the window, its degrees of
         freedom (the number of those components) and the number of shots that count.
         Components not counted get unit variance, no correlation and zero innovation, so they
         add nothing."""
-        if not self.shots:
+        if not self.sizes:
             return np.zeros(self.runs), np.zeros(self.runs, int), np.zeros(self.runs, int)
-        Y, Sigma, on = self.stacked()
-        total = Y.shape[1]
-        off = ~on
-        Sigma = np.where(off[:, :, None] | off[:, None, :], 0.0, Sigma) + np.eye(total) * off[:, :, None]
+        Y, on = self.Y, self.on
+        Sigma = self.Sigma
+        if not on.all():
+            off = ~on
+            Sigma = np.where(off[:, :, None] | off[:, None, :], 0.0, Sigma) + np.eye(Y.shape[1]) * off[:, :, None]
         nis = np.einsum("ri,ri->r", Y, np.linalg.solve(Sigma, Y[..., None])[..., 0])
-        shots = np.stack([sh.counted.any(axis=1) for sh in self.shots], axis=1).sum(axis=1)
+        first = np.concatenate([[0], np.cumsum(self.sizes[:-1])]).astype(int)
+        shots = (np.add.reduceat(on, first, axis=1) > 0).sum(axis=1)
         return nis, on.sum(axis=1), shots

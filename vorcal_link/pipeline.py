@@ -272,6 +272,7 @@ class Track:
     reacquired_noted: int = 0
     fixes_rejected_noted: int = 0
     confirmed_noted: bool = False
+    window_nis: tuple = (0.0, 0, 0)  # joint NIS, its dof and shots over the window at the last shot
     inconsistent: bool = False  # windowed NIS outside its bounds at the last shot
     reacquiring_spans: list = field(default_factory=list)  # [t0, t1] of VOR samples without a confirmed fix
     reacquiring_open: bool = False
@@ -677,6 +678,7 @@ class Pipeline:
             if rejected.any():
                 names = ", ".join(n for n, r in zip(model.MEASUREMENTS, rejected, strict=True) if r)
                 self._notice(t, "warning", f"{f.name}-state filter gated an outlier ({names})")
+            tr.window_nis = tuple(v[0] for v in f.window.statistic())
             tr.inconsistent = self._nis_outside(tr)
             self._status(tr, t, lat, lon, alt, true_pos)
 
@@ -684,7 +686,7 @@ class Pipeline:
     def _nis_outside(tr: Track) -> bool:
         """The joint NIS of the filter's last shots (:mod:`vorcal_link.innovations`) against
         chi2(dof): outside its two-sided NIS_WINDOW_P bounds?"""
-        nis, dof, shots = (v[0] for v in tr.filt.window.statistic())
+        nis, dof, shots = tr.window_nis
         if shots < NIS_WINDOW_MIN_SHOTS or dof == 0:
             return False
         lo = kalman.gate_threshold((1 - NIS_WINDOW_P) / 2, dof)  # the (1 - p)/2 quantile of chi2(dof)
@@ -847,7 +849,7 @@ class Pipeline:
         clat, clon, _ = f.corrected_position(lat, lon, alt)
         bearing, rng = geometry.bearing_and_distance(self.station.lat, self.station.lon, self.station.alt,
                                                      clat[0], clon[0], alt)
-        nis_sum, dof, _ = (v[0] for v in f.window.statistic())
+        nis_sum, dof, _ = tr.window_nis
         nees = true_err = None
         if true_pos is not None:
             m, n = geometry.radii(lat)
