@@ -49,7 +49,7 @@ class CapturedHistory:
     def add_break(self) -> None:
         raise AssertionError("the nominal sortie has no gap")
 
-    def add_state(self, t: float, x: np.ndarray, P: np.ndarray) -> None:
+    def add_state(self, t: float, x: np.ndarray, P: np.ndarray, revision=None) -> None:
         self.records.append((t, x.copy(), P.copy(), self._Phi, self._Q))
         self._Phi, self._Q = np.eye(len(x)), np.zeros((len(x), len(x)))
 

@@ -144,8 +144,8 @@ def test_the_smoother_does_not_smooth_across_a_reacquisition(messages):
     assert len(h.breaks) == 1
     b = next(iter(h.breaks))
     t, xs, _ = h.smooth()
-    x = h.x.all()
-    np.testing.assert_array_equal(xs[b - 1], x[b - 1])
+    x, _ = h.states(0, len(h))  # the filtered estimates (rebuilt between anchors)
+    np.testing.assert_allclose(xs[b - 1], x[b - 1], rtol=1e-12, atol=1e-12)
     assert np.abs(xs[: b - 40, :2] - x[: b - 40, :2]).max() > 1.0  # smoothed before that
     assert np.isfinite(p.smoothed_profiles()["20"]["error_deg"]).sum() >= 10
 

@@ -14,7 +14,7 @@ from vorcal_link.smoother import CHUNK, History, Rows
 S = config.load()
 
 
-def _random_run(design, steps: int, seed: int = 0):
+def _random_run(design, steps: int, seed: int = 0, revisions: bool = False):
     """A filter driven along random kinematics with random (irregular) step lengths, a
     measurement-like covariance update now and then; returns the history and what filterpy
     needs (x, P, Phi, Q per record, Phi/Q built the forward way)."""
@@ -37,7 +37,8 @@ def _random_run(design, steps: int, seed: int = 0):
         if k % 5 == 0:  # shrink P as a measurement would, and move x
             f.P = 0.5 * f.P + 0.5 * np.diag(np.diag(f.P[0])) * 0.1
             f.x = f.x + rng.standard_normal(f.x.shape) * np.sqrt(np.diag(f.P[0]))
-        h.add_state(float(k), f.x[0], f.P[0])
+            f.revision += 1
+        h.add_state(float(k), f.x[0], f.P[0], f.revision if revisions else None)
         xs.append(f.x[0].copy())
         Ps.append(f.P[0].copy())
         Fs.append(Phi_r)
@@ -78,6 +79,24 @@ def test_rts_equals_filterpy_rts_smoother(name):
     # smoothing helps: the position variance is below the filtered one before the end
     assert (P4[:-1, 0, 0] <= Ps[:-1, 0, 0] * (1 + 1e-12)).all()
     assert (P4[: steps // 2, 0, 0] < Ps[: steps // 2, 0, 0]).any()
+
+
+def test_records_between_anchors_are_rebuilt_as_the_forward_pass_made_them():
+    """Only the records an update changed keep x and P; the others are the anchor before them
+    propagated again, and the smoother gives what it gives with every record kept."""
+    steps = CHUNK + 150
+    full, xs, Ps, _, _ = _random_run(DESIGNS["20"], steps, seed=5)
+    lean, _, _, _, _ = _random_run(DESIGNS["20"], steps, seed=5, revisions=True)
+    assert len(lean.anchors) == 1 + (steps - 1) // 5 and len(full.anchors) == steps
+    for lo, hi in ((0, 7), (3, 4), (CHUNK - 3, CHUNK + 9), (steps - 2, steps)):
+        x, P = lean.states(lo, hi)
+        np.testing.assert_allclose(x, xs[lo:hi], rtol=1e-11, atol=1e-12 * np.abs(xs).max())
+        np.testing.assert_allclose(P, Ps[lo:hi], rtol=1e-11, atol=1e-24)
+    t_a, x_a, P_a = full.smooth()
+    t_b, x_b, P_b = lean.smooth()
+    np.testing.assert_array_equal(t_a, t_b)
+    np.testing.assert_allclose(x_b, x_a, rtol=1e-9, atol=1e-11 * np.abs(x_a).max())
+    np.testing.assert_allclose(P_b, P_a, rtol=1e-6, atol=1e-14)
 
 
 def test_rows_store_in_blocks_and_read_back_across_them():

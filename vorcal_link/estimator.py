@@ -88,6 +88,9 @@ class ErrorStateFilter:
         self.fixes_rejected = np.zeros(runs, int)
         self.confirm_threshold = [np.inf] + [kalman.gate_threshold(s.filter.gate_probability, k) for k in (1, 2, 3)]
         self._P0_ins = P0[:7, :7].copy()
+        self.revision = 0
+        """Counts the changes of x and P other than propagation (updates, re-opened covariances):
+        a history records x and P in full only when it moved (:class:`vorcal_link.smoother.History`)."""
         self._Phi: np.ndarray | None = None  # the pending transition, see propagate_with
         self._Q: np.ndarray | None = None
         self.window = InnovationWindow(runs)  # the last laser shots' joint NIS (integrity)
@@ -126,8 +129,6 @@ class ErrorStateFilter:
         if self._Phi is None:
             return
         Phi, Q, self._Phi, self._Q = self._Phi, self._Q, None, None
-        if np.array_equal(Phi, np.eye(self.n)) and not Q.any():
-            return
         self.x, self.P = kalman.predict(self.x, self.P, Phi, Q)
         self.window.transition(Phi)
 
@@ -190,6 +191,7 @@ class ErrorStateFilter:
         self.x = self.x + np.einsum("rij,rj->ri", K, y * accept)
         self.P = kalman.joseph(self.P, K, Dm, Rm)
         self.window.correct(K, Dm)
+        self.revision += 1
         if not self.design.uses_kind("laser"):  # an absolute fix: nothing else to confirm it with
             self.fix[accept.all(axis=1)] = CONFIRMED
         st = self.stats.by_kind.setdefault(mm.kind, {"updates": 0, "gated": np.zeros(m, int)})
@@ -264,6 +266,7 @@ class ErrorStateFilter:
                 break
         self.x = x_i
         self.P = kalman.joseph(P_prior, K, Dm, Rm)
+        self.revision += 1
         self.fix[fixing] = UNCONFIRMED
         self.confirmations[fixing] = 0
         # a confirmed filter's shots enter the integrity window; a fix's NIS is on the 3 km prior
@@ -321,6 +324,7 @@ class ErrorStateFilter:
     def _reopen(self, runs: np.ndarray, lost: bool = True) -> None:
         """Reset the INS-error covariance of ``runs`` to P0 (keeping the estimate), so the next
         measurement is weighed as at the start of the sortie."""
+        self.revision += 1
         P = self.P[runs]
         P[:, :7, :] = 0.0
         P[:, :, :7] = 0.0

@@ -31,6 +31,10 @@ from .validate import ValidatorState, aircraft_types, screen, screen_released
 # else is skipped undecoded
 PIPELINE_INPUTS = (*PIPELINE_HANDLERS, asv_sdr.WRAPPER)
 CHUNK = 200  # messages processed per hold of the lock
+FILE_CHUNK = 4096
+"""A log's messages per hold of the lock (about 40 ms of work): the pipeline stages VOR samples
+and runs their geometry once per feed, so a longer feed is cheaper (half the pipeline's time
+against 200), and a display reading a replay waits no more than a frame."""
 STALE_HEARTBEAT_S = 5.0  # the aircraft sends one a second: five missed is a notice
 STATUS_SCHEMA = {"type": "object", "properties": {
     "t": {"type": "number"}, "filter": {"type": "string"}, "sigma_cal_deg": {"type": "number"},
@@ -287,15 +291,15 @@ class Gateway:
                         self._handle(batch)
                         batch = []
                         time.sleep(lag)
-                if len(batch) >= 500:
-                    self._handle(batch)
+                if len(batch) >= FILE_CHUNK:
+                    self._handle(batch, FILE_CHUNK)
                     batch = []
-            self._handle(batch)
+            self._handle(batch, FILE_CHUNK)
         finally:
             self.log_stats = getattr(it, "stats", None)
             it.close()
 
-    def _handle(self, batch: list[tuple[float, Any]]) -> None:
+    def _handle(self, batch: list[tuple[float, Any]], chunk: int = CHUNK) -> None:
         """Record everything at once; process it unless paused (then it waits, in order).
 
         The lock is taken per chunk of messages, so a display's snapshot never waits long.
@@ -311,9 +315,9 @@ class Gateway:
             while self._pause.is_set() and not self._stop.is_set():
                 time.sleep(0.05)  # a log just waits
         held, self._held = self._held, []
-        for i in range(0, len(held), CHUNK):
+        for i in range(0, len(held), chunk):
             with self._lock:
-                for ev in self.pipeline.feed_many(msg for _, msg in held[i:i + CHUNK]):
+                for ev in self.pipeline.feed_many([msg for _, msg in held[i:i + chunk]]):
                     self._publish(ev)
 
     def _replay_notice(self) -> None:

@@ -632,7 +632,7 @@ class Pipeline:
     def _record_one(tr: Track, t: float) -> None:
         f = tr.filt
         f.flush()
-        tr.history.add_state(t, f.x[0], f.P[0])
+        tr.history.add_state(t, f.x[0], f.P[0], f.revision)
 
     def _process_measurement(self, t: float, p: dict[str, float]) -> None:
         target = int(p.get("target", 0))
@@ -770,6 +770,7 @@ class Pipeline:
         ref_recent = list(reference.recent)
         for tr in users:
             adopt_reference(tr.filt, reference.filt, self.s, np.ones(1, bool))
+            tr.filt.revision += 1  # x and P set from outside: the history keeps them
             removed = added = 0
             for rt, rb, re, rs, rtruth, rv in list(tr.recent):
                 keep = rt >= since

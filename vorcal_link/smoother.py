@@ -1,10 +1,13 @@
 """Fixed-interval (Rauch-Tung-Striebel) smoothing of a filter's history, stored compactly.
 
 The forward pass keeps, per recorded instant i, only what the backward pass cannot recompute:
-the time, the filtered estimate x_i and the upper triangle of P_i, plus the INS kinematics of
-each propagation segment that led to i (lat, v_n, v_e, f_n, f_e, dt: six numbers instead of
-two n x n matrices). The backward pass rebuilds each step's Phi, Qd with the filter's own
-process model, a chunk at a time, and runs
+the time and the INS kinematics of each propagation segment that led to i (lat, v_n, v_e, f_n,
+f_e, dt: six numbers instead of two n x n matrices); and the filtered estimate x_i with the
+upper triangle of P_i only where something other than propagation changed them (an update, a
+re-opened covariance: an "anchor"). Between anchors (a laser shot every 30 s, one record per
+1 s step) the backward pass propagates the anchor forward again, x_i = Phi_i x_i-1 and
+P_i = Phi_i P_i-1 Phi_i^T + Q_i, with each step's Phi, Qd rebuilt by the filter's own process
+model a chunk at a time (what the forward pass did, to rounding), and runs
 
     P-_{i+1} = Phi_{i+1} P_i Phi_{i+1}^T + Q_{i+1}
     C_i = P_i Phi_{i+1}^T (P-_{i+1})^-1
@@ -12,15 +15,16 @@ process model, a chunk at a time, and runs
     Ps_i = P_i + C_i (Ps_{i+1} - P-_{i+1}) C_i^T
 
 from the last record back (the same recursion as filterpy's ``rts_smoother``, which a test
-checks it against). Memory: (n(n+1)/2 + n + 1) doubles per record, about 1.9 kB for 20 states,
-so an hour of 1 s steps costs about 7 MB per 20-state filter.
+checks it against). Memory: one double per record and seven per segment, plus
+(n(n+1)/2 + n) doubles per anchor (1.8 kB for 20 states): an hour of 1 s steps with a shot
+every 30 s costs about 0.5 MB per filter, not the 7 MB of keeping every P.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from . import model
+from . import kalman, model
 from .config import Scenario
 from .estimator import system_matrix_for
 from .filters import FilterDesign, ProcessConstants, process_constants, process_model
@@ -68,10 +72,12 @@ class History:
         self.n = len(self.process.keep)
         self.triu = np.triu_indices(self.n)
         self.t = Rows(1)
-        self.x = Rows(self.n)
-        self.P = Rows(len(self.triu[0]))
+        self.x = Rows(self.n)  # per anchor
+        self.P = Rows(len(self.triu[0]))  # per anchor
+        self.anchors = Rows(1)  # record index of each anchor
         self.segments = Rows(7)  # record index it leads to, lat, v_n, v_e, f_n, f_e, dt
         self.breaks: set[int] = set()  # records no transition leads to (the filter re-acquired)
+        self._revision: object = None
 
     def __len__(self) -> int:
         return len(self.t)
@@ -86,18 +92,64 @@ class History:
         is zero and nothing is smoothed across."""
         self.breaks.add(len(self.t))
 
-    def add_state(self, t: float, x: np.ndarray, P: np.ndarray) -> None:
+    def add_state(self, t: float, x: np.ndarray, P: np.ndarray, revision: object = None) -> None:
+        """Record the filter at ``t``. ``revision`` is the filter's count of changes other than
+        propagation (:attr:`ErrorStateFilter.revision`): the same as at the last record means
+        x and P are that record's propagated, so only ``t`` is kept (None: always kept)."""
+        i = len(self.t)
         self.t.append(t)
-        self.x.append(x)
-        self.P.append(P[self.triu])
+        if revision is None or revision != self._revision or i == 0 or i in self.breaks:
+            self.anchors.append((i,))
+            self.x.append(x)
+            self.P.append(P[self.triu])
+        self._revision = revision
 
-    def covariances(self, lo: int, hi: int) -> np.ndarray:
-        """P_lo .. P_hi-1 as full (k, n, n) matrices."""
-        tri = self.P.get(lo, hi)
+    def _unpack(self, tri: np.ndarray) -> np.ndarray:
         P = np.zeros((len(tri), self.n, self.n))
         P[:, self.triu[0], self.triu[1]] = tri
         P[:, self.triu[1], self.triu[0]] = tri
         return P
+
+    def _anchor_at_or_before(self, i: int) -> int:
+        """Position in the anchor rows of the last anchor at or before record i."""
+        return int(np.searchsorted(self.anchors.all()[:, 0], i, side="right")) - 1
+
+    def covariances(self, lo: int, hi: int) -> np.ndarray:
+        """P_lo .. P_hi-1 as full (k, n, n) matrices."""
+        return self.states(lo, hi)[1]
+
+    def states(self, lo: int, hi: int, steps: tuple[np.ndarray, np.ndarray] | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """x_j (k, n) and P_j (k, n, n) for records j = lo .. hi-1: anchors as stored, the others
+        propagated on from the anchor before them. ``steps``, if given, are :meth:`steps` (lo+1,
+        hi) (the backward pass has them already)."""
+        k = hi - lo
+        x, P = np.empty((k, self.n)), np.empty((k, self.n, self.n))
+        if k <= 0:
+            return x, P
+        a = self._anchor_at_or_before(lo)
+        anchors = self.anchors.all()[:, 0].astype(int)
+        ia = anchors[a]
+        x_j = self.x.get(a, a + 1)
+        P_j = self._unpack(self.P.get(a, a + 1))
+        if ia < lo:  # carry the anchor to lo first
+            Phi0, Q0 = self.steps(ia + 1, lo + 1)
+            for m in range(lo - ia):
+                j = ia + 1 + m
+                x_j, P_j = self._next(j, x_j, P_j, Phi0[m], Q0[m], anchors)
+        x[0], P[0] = x_j[0], P_j[0]
+        Phi, Q = self.steps(lo + 1, hi) if steps is None else steps
+        for m in range(1, k):
+            x_j, P_j = self._next(lo + m, x_j, P_j, Phi[m - 1], Q[m - 1], anchors)
+            x[m], P[m] = x_j[0], P_j[0]
+        return x, P
+
+    def _next(self, j: int, x: np.ndarray, P: np.ndarray, Phi: np.ndarray, Q: np.ndarray, anchors: np.ndarray):
+        """Record j from record j-1: stored if it is an anchor, else the prediction."""
+        a = int(np.searchsorted(anchors, j))
+        if a < len(anchors) and anchors[a] == j:
+            return self.x.get(a, a + 1), self._unpack(self.P.get(a, a + 1))
+        return kalman.predict(x, P, Phi, Q)
 
     def steps(self, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
         """Phi_j, Qd_j (k, n, n) for records j = lo .. hi-1: the transition from record j-1 to j,
@@ -120,8 +172,9 @@ class History:
 
     def _break(self, Phi: np.ndarray, Q: np.ndarray, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
         for b in self.breaks:
-            if lo <= b < hi:
-                Phi[b - lo], Q[b - lo] = 0.0, self.covariances(b, b + 1)[0]
+            if lo <= b < hi:  # a break is always an anchor: its P is stored
+                a = self._anchor_at_or_before(b)
+                Phi[b - lo], Q[b - lo] = 0.0, self._unpack(self.P.get(a, a + 1))[0]
         return Phi, Q
 
     def _segments_for(self, lo: int, hi: int) -> np.ndarray:
@@ -140,15 +193,15 @@ class History:
         Ps4 = np.empty((K, 4, 4))
         if K == 0:
             return t, xs, Ps4
-        xs[K - 1] = self.x.get(K - 1, K)[0]
-        Ps_next = self.covariances(K - 1, K)[0]
+        x_last, P_last = self.states(K - 1, K)
+        xs[K - 1] = x_last[0]
+        Ps_next = P_last[0]
         Ps4[K - 1] = Ps_next[:4, :4]
         hi = K - 1  # records lo..hi-1 are smoothed from record hi
         while hi > 0:
             lo = max(0, hi - CHUNK)
             Phi, Q = self.steps(lo + 1, hi + 1)  # Phi[m] takes record lo+m to lo+m+1
-            P = self.covariances(lo, hi)
-            x = self.x.get(lo, hi)
+            x, P = self.states(lo, hi, (Phi[:-1], Q[:-1]))
             PhiP = Phi @ P
             P_pred = PhiP @ np.swapaxes(Phi, -1, -2) + Q
             C = gains(P_pred, PhiP)
