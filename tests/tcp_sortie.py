@@ -9,6 +9,7 @@ from __future__ import annotations
 import socket
 import subprocess
 import sys
+import time
 
 from vorcal_link.gateway import Gateway, Snapshot
 
@@ -28,6 +29,12 @@ def fly_into(gw: Gateway, port: int, *sim_args: str, timeout: float = 300.0) -> 
                             "--rate", "max", *sim_args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         sim.wait(timeout=timeout)
+        # the client gone means the gateway has read to the end of the stream: a busy machine can
+        # leave it unscheduled for longer than any quiet interval, so do not judge by quiet alone
+        end = time.monotonic() + timeout
+        while gw.snapshot().link.connected:
+            assert time.monotonic() < end, "the gateway never read the end of the stream"
+            time.sleep(0.05)
         gw.wait_idle(0.3)
         snap = gw.snapshot()
     finally:
