@@ -153,7 +153,8 @@ def test_signed_sortie_rejects_unsigned_forged_and_replayed_packets(tmp_path, ke
                  record=tmp_path / "s.mcap", tlog=tmp_path / "s.tlog")
     points: list[dict] = []
     gw.on_event = lambda ev: points.append(ev) if ev["type"] == "profile_point" else None
-    sim = start_sim(f"udpout:127.0.0.1:{port}", "--signing-key", str(key_file), sortie=SIGNED_SORTIE)
+    # 40x: a gateway on two busy cores keeps up, so no datagram is dropped before it is counted
+    sim = start_sim(f"udpout:127.0.0.1:{port}", "--signing-key", str(key_file), sortie=SIGNED_SORTIE, rate="40")
     unsigned = link.open_mavlink(f"udpout:127.0.0.1:{port}", source_system=99)
     forger = link.open_mavlink(f"udpout:127.0.0.1:{port}", source_system=98,
                                signing=link.SigningConfig(bytes(range(32))))
