@@ -192,7 +192,9 @@ class Bench:
         self.s = s
         self.traj = sortie(s) if traj is None else traj
         self.truth = full_series(s, self.traj, s.truth.model) if truth is None else truth
-        self.filt = filter_series(s, self.traj, D20) if filt is None else filt
+        if filt is None:  # the truth's discretisation when the filter shares its dynamics
+            filt = filter_series(s, self.traj, D20, analysis.filter_model_series(s, self.traj, self.truth))
+        self.filt = filt
         self.measured = analysis.measurement_schedule(s, self.traj)
         self._nominal: FilterResult | None = None
 
@@ -358,7 +360,8 @@ def ins_factors(bench: Bench, factor: float) -> dict[str, Any]:
     for align in (True, False):
         worse = s.replace(**{"ins.grade": factor, "ins.alignment_scales_with_grade": align})
         truth = full_series(worse, traj, worse.truth.model)
-        r_opt = covariance_result(worse, traj, D20, truth, filter_series(worse, traj, D20), bench.measured)
+        filt = filter_series(worse, traj, D20, analysis.filter_model_series(worse, traj, truth))
+        r_opt = covariance_result(worse, traj, D20, truth, filt, bench.measured)
         r_fix = covariance_result(worse, traj, D20, truth, bench.filt, bench.measured, claimed=base.claimed)
         opt, fixed = sigmas(s, traj, r_opt), sigmas(s, traj, r_fix)
         key = "aligned" if align else "table3"
@@ -569,7 +572,7 @@ def bias_state_study(bench: Bench) -> dict[str, Any]:
     P0_bias[i, i] = truth.P0[i, i]
     for key, d in (("ignored", FilterDesign("20", model.STATES, treatment="drop", optional=())),
                    ("estimated", FilterDesign("21", model.STATES))):
-        filt = filter_series(s, traj, d)
+        filt = filter_series(s, traj, d, analysis.filter_model_series(s, traj, truth))
         r = covariance_result(s, traj, d, truth, filt, bench.measured)
         part = analysis.true_covariance(truth, filt, state_selection(s, d), r.claimed.gains, bench.measured,
                                         P0_truth=P0_bias, Qd_truth=np.zeros_like(truth.Qd),

@@ -300,7 +300,7 @@ def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = 
     """
     designs = designs or list(DESIGNS.values())
     truth = full_series(s, traj, s.truth.model) if truth is None else truth
-    base = _filter_model_series(s, traj, truth)
+    base = filter_model_series(s, traj, truth)
     bearing, rng = traj.bearing_from(model.Station.from_scenario(s))
     out = {}
     for d in designs:
@@ -323,7 +323,7 @@ def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = 
     return out
 
 
-def _filter_model_series(s: Scenario, traj: Trajectory, truth: ModelSeries) -> ModelSeries:
+def filter_model_series(s: Scenario, traj: Trajectory, truth: ModelSeries) -> ModelSeries:
     """The whole model with the filter's dynamics: the truth's own when they are the same."""
     if s.filter.model == s.truth.model and not s.filter.constant_transition:
         return truth
@@ -345,7 +345,7 @@ def error_budget(s: Scenario, traj: Trajectory, design: FilterDesign | None = No
     """
     design = design or DESIGNS["20"]
     truth = full_series(s, traj, s.truth.model)
-    filt = filter_series(s, traj, design, _filter_model_series(s, traj, truth))
+    filt = filter_series(s, traj, design, filter_model_series(s, traj, truth))
     measured = design_availability(s, traj, design)
     claimed = filter_covariance(filt, measured, gain_mask(s, design))
     S = state_selection(s, design)

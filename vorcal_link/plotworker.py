@@ -65,38 +65,21 @@ def _die_with_parent() -> None:
         pass
 
 
-def _warm_up(plt) -> None:
-    """Draw a small throw-away figure while no plot waits: the first real one then finds the
-    font loaded, the glyph and mathtext caches built and the PNG writer imported."""
-    import io
-
-    fig, ax = plt.subplots(2, 1, figsize=(3, 3))
-    ax[0].semilogy([1, 2, 3], [1, 10, 100], "x-", label="σ north")
-    ax[1].plot([0, 1], [0, 1], "o", mfc="none", label="after update")
-    ax[0].set(xlabel="time (s)", ylabel="sigma (m)", title="warm-up")
-    for a in ax:
-        a.grid(True, alpha=0.3)
-        a.legend(fontsize=7)
-    fig.savefig(io.BytesIO(), format="png", dpi=110)
-    plt.close(fig)
-
-
 def _serve(jobs, parent_end, preload: tuple[str, ...]) -> None:
-    """The worker: import matplotlib and ``preload`` (and warm up if no job waits yet), then
-    draw each job until None or EOF; answer None with the list of failures."""
+    """The worker: import matplotlib and ``preload``, then draw each job until None or EOF;
+    answer None with the list of failures. (A throw-away warm-up figure while it waits was
+    measured, bench/bench_plots.py: the first real figure was no cheaper after it.)"""
     parent_end.close()  # else EOF would never come: this process would hold the parent's end
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent()
     from . import report
 
-    plt = report.pyplot()
+    report.pyplot()
     for name in preload:
         try:
             importlib.import_module(name)
         except Exception:  # noqa: BLE001, S112 - a job that needs it fails and says so
             continue
-    if not jobs.poll(0):
-        _warm_up(plt)
     failures: list[str] = []
     while True:
         try:
