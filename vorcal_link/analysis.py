@@ -302,15 +302,20 @@ def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = 
     truth = full_series(s, traj, s.truth.model) if truth is None else truth
     base = filter_model_series(s, traj, truth)
     bearing, rng = traj.bearing_from(model.Station.from_scenario(s))
+    setup = {d.name: (design_availability(s, traj, d), filter_series(s, traj, d, base), state_selection(s, d))
+             for d in designs}
+    runs: dict[str, tuple[CovarianceRun, CovarianceRun]] = {}
+    if gains_from is None:
+        runs = _stepped_together(s, truth, designs, setup)
     out = {}
     for d in designs:
-        measured = design_availability(s, traj, d)
-        filt = filter_series(s, traj, d, base)
-        if gains_from is not None:
-            claimed = gains_from[d.name]
+        measured, filt, S = setup[d.name]
+        if d.name in runs:
+            claimed, true = runs[d.name]
         else:
-            claimed = filter_covariance(filt, measured, gain_mask(s, d))
-        true = true_covariance(truth, filt, state_selection(s, d), claimed.gains, measured)
+            claimed = gains_from[d.name] if gains_from is not None else filter_covariance(filt, measured,
+                                                                                         gain_mask(s, d))
+            true = true_covariance(truth, filt, S, claimed.gains, measured)
         out[d.name] = FilterResult(
             design=d, t=traj.t, bearing_deg=np.degrees(bearing), measured=measured.any(axis=1), available=measured,
             claimed=claimed, true=true,
@@ -321,6 +326,78 @@ def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = 
             series=filt,
         )
     return out
+
+
+def _stepped_together(s: Scenario, truth: ModelSeries, designs: list[FilterDesign],
+                      setup: dict[str, tuple[np.ndarray, ModelSeries, np.ndarray]]
+                      ) -> dict[str, tuple[CovarianceRun, CovarianceRun]]:
+    """Claimed and true covariance of the designs that differ only in their gain mask (the same
+    Phi, Qd, D, R arrays, schedule and state selection, on the truth's own model: the shipped
+    consider filters), stepped together as one stack (B, n, n): the same algebra as
+    :func:`filter_covariance` and :func:`true_covariance`, in a third of the steps."""
+    groups: dict[tuple, list[FilterDesign]] = {}
+    for d in designs:
+        measured, filt, S = setup[d.name]
+        key = (id(filt.Phi), id(filt.Qd), id(filt.D), measured.tobytes(), S.tobytes())
+        groups.setdefault(key, []).append(d)
+    out = {}
+    for group in groups.values():
+        measured, filt, S = setup[group[0].name]
+        group = [d for d in group if np.array_equal(setup[d.name][1].R, filt.R)]  # R is a view of its own
+        if len(group) < 2 or not _decoupled(truth, filt, S, measured):
+            continue
+        n = filt.n
+        masks = np.stack([np.ones(n) if (m := gain_mask(s, d)) is None else m for d in group])
+        claimed = _filter_covariances(filt, measured, masks)
+        true = _error_covariances(truth, filt, S, [c.gains for c in claimed], measured)
+        out.update({d.name: (c, t) for d, c, t in zip(group, claimed, true, strict=True)})
+    return out
+
+
+def _filter_covariances(series: ModelSeries, measured: np.ndarray, masks: np.ndarray) -> list[CovarianceRun]:
+    """:func:`filter_covariance` of B filters on one model that differ in their gain mask
+    (B, n), stepped together."""
+    B, n, steps = len(masks), series.n, len(series.t)
+    prior = np.empty((B, steps, n, n))
+    post = np.empty((B, steps, n, n))
+    gains: list[dict[int, np.ndarray]] = [{} for _ in range(B)]
+    avail = _rows(measured, series.D.shape[-2])
+    P = np.broadcast_to(series.P0, (B, n, n)).copy()
+    for k in range(steps):
+        prior[:, k] = P
+        if avail[k].any():
+            D, R = kalman.select_rows(series.D[k], series.R[k], avail[k])
+            K, _ = kalman.gain(P, D, R)
+            K = K * masks[:, :, None]
+            P = kalman.joseph(P, K, D, R)
+            for b in range(B):
+                gains[b][k] = K[b]
+        post[:, k] = P
+        if k < steps - 1:
+            _, P = kalman.predict(None, P, series.Phi[k], series.Qd[k])
+    return [CovarianceRun(series.t, prior[b], post[b], measured, gains[b]) for b in range(B)]
+
+
+def _error_covariances(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, gains: list[dict[int, np.ndarray]],
+                       measured: np.ndarray) -> list[CovarianceRun]:
+    """:func:`_error_covariance` of B filters on one model with their own gains, stepped together."""
+    B, nf, steps = len(gains), filt.n, len(truth.t)
+    SQS = S @ truth.Qd @ S.T
+    E = np.broadcast_to(S @ truth.P0 @ S.T, (B, nf, nf)).copy()
+    prior = np.empty((B, steps, nf, nf))
+    post = np.empty((B, steps, nf, nf))
+    avail = _rows(measured, truth.D.shape[-2])
+    eye = np.eye(nf)
+    for k in range(steps):
+        prior[:, k] = E
+        if avail[k].any():
+            K = np.stack([g[k] for g in gains])
+            L = eye - K @ filt.D[k]
+            E = L @ E @ np.swapaxes(L, -1, -2) + K @ truth.R[k] @ np.swapaxes(K, -1, -2)
+        post[:, k] = E
+        if k < steps - 1:
+            E = filt.Phi[k] @ E @ filt.Phi[k].T + SQS[k]
+    return [CovarianceRun(truth.t, prior[b], post[b], measured, gains[b]) for b in range(B)]
 
 
 def filter_model_series(s: Scenario, traj: Trajectory, truth: ModelSeries) -> ModelSeries:

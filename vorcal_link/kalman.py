@@ -7,7 +7,6 @@ only) and the batched Monte Carlo, so there is one implementation of the filter 
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import chdtri
 
 
 def predict(x: np.ndarray | None, P: np.ndarray, Phi: np.ndarray, Qd: np.ndarray):
@@ -52,7 +51,10 @@ def joseph(P: np.ndarray, K: np.ndarray, D: np.ndarray, R: np.ndarray) -> np.nda
 
 def gate_threshold(probability: float, dof: int = 1) -> float:
     """Chi-square value that a consistent normalised innovation exceeds with 1 - probability."""
-    # chdtri is the inverse survival function: the same as chi2.ppf, without importing scipy.stats
+    # chdtri is the inverse survival function: the same as chi2.ppf, without importing scipy.stats;
+    # imported here, as the covariance analysis never gates (scipy.special costs a tenth of a second)
+    from scipy.special import chdtri
+
     return float(chdtri(dof, 1.0 - probability)) if probability > 0 else np.inf
 
 
