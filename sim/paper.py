@@ -64,6 +64,7 @@ PAPER: dict[str, Any] = {
     "outage_factor_low": 2.0,  # ... error two to three times as large
     "outage_factor_high": 3.0,
     "overall_accuracy_deg": 0.1,  # §7: about 0.1 deg
+    "linearisation_offset_m": 50.0,  # (f) a systematic position error above 50 m could matter
     # (c) "the inclusion of the bias in the Kalman filter did not improve the calibration error
     # significantly": no number given; the rule below reads "significantly" as more than 10 %
 }
@@ -82,6 +83,7 @@ RULES: dict[str, float] = {
     "transition_partly": 0.5,
     "bias_state_agrees_pct": 10.0,  # "did not improve significantly": sigma_cal at most 10 % lower
     "bias_state_partly_pct": 25.0,
+    "linearisation_significant": 0.1,  # (f) "significant": RMS change of the error above 0.1 sigma_cal
 }
 
 NOISE_KEYS = frozenset({
@@ -710,6 +712,21 @@ def task_regime(bench: Bench, st: Settings, heading_mrad: float) -> Result:
     return {"regime": numbers}, {"regime": arrays}
 
 
+LINEARISATION_OFFSETS_M = (0.0, 50.0, 200.0, 1000.0)
+
+
+def task_linearisation(bench: Bench, st: Settings) -> Result:
+    """(f) a systematic INS position error (sim/linearisation.py): the nonlinear-truth sortie
+    with every run's INS position displaced, the live 20-state EKF on it, runs paired."""
+    from .linearisation import offset_study
+
+    rows = offset_study(bench.s, max(st.nonlinear_runs, 2), LINEARISATION_OFFSETS_M)
+    at50 = next(r for r in rows if r["offset_m"] == PAPER["linearisation_offset_m"])
+    return {"linearisation": {"rows": rows, "runs": rows[0]["runs"], "rms_50": at50["rms_change_2"],
+                              "largest_m": rows[-1]["offset_m"], "rms_largest": rows[-1]["rms_change_2"],
+                              "sigma_2": at50["sigma_cal_2"]}}, {}
+
+
 def task_bias(bench: Bench, st: Settings) -> Result:
     """(c) azimuth bias: deterministic propagation through the gains, checked by the Monte
     Carlo mean over runs (linear truth, the bias set in the simulated resolver)."""
@@ -1008,6 +1025,16 @@ def _claims(n: dict[str, Any]) -> list[dict[str, Any]]:
     out.append({"id": "pattern", "title": "other patterns are not better", "paper": {},
                 "ours": {"ratio": pat["ratio"], "factor_1.5": pat["factor_1.5"], "factor_2": pat["factor_2"]},
                 "verdict": "agrees" if pat["factor_1.5"] >= 1 - RULES["ratio_agrees"] else "differs"})
+    lin = n.get("linearisation")
+    if lin is not None:
+        worst_ratio = max(r["rms_change_2"] for r in lin["rows"]) / lin["sigma_2"]
+        out.append({"id": "linearisation", "title": "systematic position error",
+                    "paper": {"linearisation_offset_m": PAPER["linearisation_offset_m"]},
+                    "ours": {"rms_50": lin["rms_50"], "rms_largest": lin["rms_largest"], "largest_m": lin["largest_m"],
+                             "sigma_2": lin["sigma_2"], "runs": lin["runs"],
+                             "offset_m": PAPER["linearisation_offset_m"],
+                             "significant_pct": 100 * RULES["linearisation_significant"]},
+                    "verdict": "agrees" if worst_ratio > RULES["linearisation_significant"] else "differs"})
     nom = n["nominal"]
     out.append({"id": "overall", "title": "overall accuracy",
                 "paper": {"overall_accuracy_deg": PAPER["overall_accuracy_deg"]},
@@ -1068,7 +1095,7 @@ def tasks_for(st: Settings) -> list[Task]:
     out += [Task(task_drop, (t,)) for t in st.drop_treatments]
     out += [Task(task_sweep, (k,)) for k in ("radius", "speed", "interval")]
     out += [Task(task_noise), Task(task_dynamics), Task(task_sweep, ("altitude",)), Task(task_ins),
-            Task(task_counterfactual), Task(task_bias), Task(task_nominal)]
+            Task(task_counterfactual), Task(task_bias), Task(task_nominal), Task(task_linearisation)]
     return out
 
 

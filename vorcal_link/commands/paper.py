@@ -113,6 +113,13 @@ CLAIM_TEXT = {
     "pattern": ("(d) patterns other than a circle do not give better accuracy",
                 "ellipse (axis ratio {o[ratio]:g}): σ_cal ×{o[factor_1.5]:.2f} at {c[0]:g} circ., "
                 "×{o[factor_2]:.2f} at {c[1]:g}"),
+    "linearisation": ("(f) a systematic position error of more than {p[linearisation_offset_m]:g} m could "
+                      "produce significant effects on the calibration error",
+                      "our EKF (first fix in closed form, relinearised at its estimate), every run's INS "
+                      "position moved {o[offset_m]:g} m north and east: RMS change of the calibration error "
+                      "{o[rms_50]:.4f}°, {o[rms_largest]:.4f}° at {o[largest_m]:g} m, against σ_cal "
+                      "{o[sigma_2]:.3f}° at {c[1]:g} circ. ({o[runs]} paired nonlinear runs; significant: "
+                      "above {o[significant_pct]:g} % of σ_cal)"),
     "overall": ("(conclusion) overall calibration accuracy about {p[overall_accuracy_deg]:g}°",
                 "{o[rms_second_circuit]:.3f}° RMS over the second circuit; {o[sigma_2]:.3f}° at {c[1]:g} circuits"),
 }
@@ -701,9 +708,10 @@ def _undone(n: dict[str, Any]) -> str:
 
 - "The inclusion of the bias in the Kalman filter did not improve the calibration error significantly"
   (§6.2 c): the filter has no azimuth-bias state, so this is not run.
-- Laser returns from objects near the station and outlier tests (§6.2 b), and systematic position errors
-  beyond 50 m (§6.2 f), are not in this report; the simulator can inject outliers
-  (`faults.outlier_fraction`) and the nonlinear Monte Carlo above covers the linearisation.
+- Laser returns from objects near the station and outlier tests (§6.2 b) are not in this report; the
+  simulator can inject outliers (`faults.outlier_fraction`). The systematic position error of §6.2 f is
+  run on our filter, not on the paper's: ours linearises about its own estimate, so what the paper's
+  linearisation about the INS position did with a 50 m error is not reproduced.
 - The paper's figures are reproduced in content, not in their exact layout or scales."""
 
 
