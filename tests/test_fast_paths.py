@@ -1,11 +1,12 @@
 """The fast paths give the same profiles as a plain reference path on the same recorded sortie.
 
-Fast (what `vorcal process` runs): messages in batches of hundreds, VOR samples placed several
-at a time, one A and one Phi, Qd per step shared by the filters with the same process model,
-each step's Phi and Qd rebuilt on the backward pass from stored kinematics, our own RTS.
-Reference: one message at a time (so every VOR sample is handled on its own, the moment it can
-be placed), each filter discretising its own step, each step's Phi and Qd kept exactly as the
-forward pass composed them, and filterpy's ``rts_smoother``.
+Fast (what `vorcal process` runs): messages in batches of thousands, VOR samples placed several
+at a time, the whole steps of a feed discretised in one stacked call, one Phi, Qd per step
+shared by the filters with the same process model, each step's Phi and Qd rebuilt on the
+backward pass from stored kinematics, x and P kept only where an update changed them, our own
+RTS. Reference: one message at a time (so every VOR sample is handled on its own, the moment it
+can be placed), each filter discretising its own step alone, every record's x, P, Phi and Qd
+kept exactly as the forward pass composed them, and filterpy's ``rts_smoother``.
 """
 
 from __future__ import annotations
@@ -72,6 +73,8 @@ class ReferencePipeline(Pipeline):
         super().__init__(*args, **kw)
         for tr in self.tracks.values():
             tr.history = CapturedHistory(tr.filt)
+
+    PREFETCH_STEPS = False  # each step discretised alone, as it comes
 
     def _discretise(self, A, dt):
         return [process_model(self.s, tr.filt.design, A, dt) for tr in self.tracks.values()]  # each its own

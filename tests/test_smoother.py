@@ -107,6 +107,12 @@ def test_rows_store_in_blocks_and_read_back_across_them():
     np.testing.assert_array_equal(r.all(), data)
     np.testing.assert_array_equal(r.get(3, 9), data[3:9])
     assert r.get(5, 5).shape == (0, 3) and len(r) == 10
+    bulk = Rows(3, block=4)  # extend: the same rows as appending them one by one
+    bulk.append(data[0])
+    bulk.extend(data[1:7])
+    bulk.extend(data[7:7])
+    bulk.extend(data[7:])
+    np.testing.assert_array_equal(bulk.all(), data)
 
 
 def test_history_memory_is_a_few_kilobytes_per_record():

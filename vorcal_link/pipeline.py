@@ -43,6 +43,7 @@ from .integrity import GnssIntegrity, adopt_reference
 from .smoother import History, Rows
 
 INS_WINDOW_S = 120.0
+TWO_PI = 2 * math.pi
 PAIR_WAIT_S = 1.0
 EXTRAPOLATE_S = 0.25
 """A measurement newer than the INS by up to this is processed at once, the INS extrapolated
@@ -149,15 +150,27 @@ class InsBuffer:
             d.clear()
 
     def add_position(self, t: float, lat: float, lon: float, alt: float, v_n: float, v_e: float) -> None:
-        self._push(self.pos_t, self.pos, t, (lat, lon, v_n, v_e))
+        ts = self.pos_t
+        if ts and t > ts[-1] and ts[0] >= t - INS_WINDOW_S:  # the usual case: newest, nothing to cut
+            ts.append(t)
+            self.pos.append((lat, lon, v_n, v_e))
+        else:
+            self._push(ts, self.pos, t, (lat, lon, v_n, v_e))
         self.gps_alt = alt
 
     def add_attitude(self, t: float, roll: float, pitch: float, yaw: float) -> None:
         ts, att = self.att_t, self.att
-        if att:  # unwrap against the neighbour in time (a late sample goes in the middle)
-            near = att[-1] if t > ts[-1] else att[min(bisect.bisect_left(ts, t), len(att) - 1)]
-            yaw = near[2] + math.remainder(yaw - near[2], 2 * math.pi)
-        self._push(ts, att, t, (roll, pitch, yaw))
+        if not att:
+            self._push(ts, att, t, (roll, pitch, yaw))
+            return
+        newest = t > ts[-1]  # unwrap against the neighbour in time (a late sample goes in the middle)
+        near = att[-1] if newest else att[min(bisect.bisect_left(ts, t), len(att) - 1)]
+        yaw = near[2] + math.remainder(yaw - near[2], TWO_PI)
+        if newest and ts[0] >= t - INS_WINDOW_S:  # the usual case: appended, nothing to cut
+            ts.append(t)
+            att.append((roll, pitch, yaw))
+        else:
+            self._push(ts, att, t, (roll, pitch, yaw))
 
     def add_baro(self, t: float, alt: float) -> None:
         self._push(self.baro_t, self.baro, t, alt)
@@ -302,6 +315,7 @@ class Pipeline:
         self.pending: dict[int, dict[str, Any]] = {}
         self.vor_queue: deque[tuple[float, float]] = deque()
         self._staged_vor: list[tuple] = []  # VOR batches waiting for _flush_vor
+        self._steps: dict[float, tuple] = {}  # whole steps discretised ahead (_prefetch_steps)
         self.vor_samples = Rows(5)  # offline: t, radial (deg), INS lat, lon (rad), alt, per VOR sample
         self.events: list[dict] = []  # produced since the last feed returned
         self.notice_counts: dict[tuple[str, str], int] = {}  # (level, text) -> times, for reports
@@ -342,11 +356,14 @@ class Pipeline:
     def feed_many(self, msgs) -> list[dict]:
         """Take a batch of messages, then process once: VOR samples between two filter
         instants are then handled together (the offline path). Returns the new events."""
+        handlers = PIPELINE_HANDLERS
+        n = 0
         for msg in msgs:
-            self.message_count += 1
-            handler = PIPELINE_HANDLERS.get(msg.get_type())
+            n += 1
+            handler = handlers.get(msg.get_type())
             if handler is not None:
                 handler(self, msg)
+        self.message_count += n
         self._advance()
         self._flush_vor()
         out, self.events = self.events, []
@@ -523,6 +540,7 @@ class Pipeline:
             self._notice(until, "warning", f"time jumped {until - self.t_filter:.0f} s")
             self._propagate_to(math.floor(until / step) * step)
             self.vor_queue = deque(v for v in self.vor_queue if v[0] >= self.t_filter)
+        self._prefetch_steps(until)
         while True:
             t_meas = self._next_measurement(until + EXTRAPOLATE_S)
             t_vor = self.vor_queue[0][0] if self.vor_queue else math.inf
@@ -577,18 +595,53 @@ class Pipeline:
             if end < t:
                 self._propagate_to(t)
             return
-        mid = 0.5 * (self.t_filter + t)  # A at mid-step, as in the covariance analysis
-        lat, _, _, v_n, v_e = self.ins.position_at(mid)
-        a_n, a_e = self.ins.acceleration_at(mid)
-        f_n, f_e = model.specific_force(lat, v_n, v_e, a_n, a_e, self.s)
-        A = system_matrix_for(self.s, lat, v_n, v_e, f_n, f_e)  # one A for every filter
-        for tr, (Phi, Qd) in zip(self.tracks.values(), self._discretise(A, dt), strict=True):
+        cached = self._steps.pop(self.t_filter, None) if self._steps else None
+        if cached is not None and cached[0] == t:  # a whole step, discretised ahead with its neighbours
+            _, lat, v_n, v_e, f_n, f_e, steps = cached
+        else:
+            mid = 0.5 * (self.t_filter + t)  # A at mid-step, as in the covariance analysis
+            lat, _, _, v_n, v_e = self.ins.position_at(mid)
+            a_n, a_e = self.ins.acceleration_at(mid)
+            f_n, f_e = model.specific_force(lat, v_n, v_e, a_n, a_e, self.s)
+            A = system_matrix_for(self.s, lat, v_n, v_e, f_n, f_e)  # one A for every filter
+            steps = self._discretise(A, dt)
+        for tr, (Phi, Qd) in zip(self.tracks.values(), steps, strict=True):
             tr.filt.propagate_with(Phi, Qd)
             if tr.history is not None:
                 tr.history.add_segment(lat, v_n, v_e, f_n, f_e, dt)
         self.t_filter = t
         if self.keep_history and abs(t / self.s.filter.step_s - round(t / self.s.filter.step_s)) < 1e-9:
             self._record()
+
+    PREFETCH_STEPS = True
+    """Discretise the whole steps a feed covers in one stacked call (a reference path turns it off)."""
+
+    def _prefetch_steps(self, until: float) -> None:
+        """The whole steps [j, j + 1] * step_s from the filter instant up to ``until``: their INS
+        kinematics are all in the buffer now (nothing in this _advance changes it), so their A
+        and Phi, Qd are built in one stacked call per process model instead of one call per
+        step. :meth:`_propagate_to` takes each from here (the same mid-step kinematics it would
+        compute; a step cut by a shot or a fix, or across a gap, is computed there as before)."""
+        self._steps = {}
+        step = self.s.filter.step_s
+        j0 = math.floor(self.t_filter / step + 1e-9) + 1  # the first grid instant after t_filter
+        t0 = [j * step for j in range(j0, math.floor(until / step + 1e-9))]
+        if not self.PREFETCH_STEPS or len(t0) < 2:
+            return
+        t1 = [(j + 1) * step for j in range(j0, j0 + len(t0))]
+        kin = []
+        for a, b in zip(t0, t1, strict=True):
+            mid = 0.5 * (a + b)
+            lat, _, _, v_n, v_e = self.ins.position_at(mid)
+            kin.append((lat, v_n, v_e, *self.ins.acceleration_at(mid)))
+        lat, v_n, v_e, a_n, a_e = np.array(kin).T
+        f_n, f_e = model.specific_force(lat, v_n, v_e, a_n, a_e, self.s)
+        A = system_matrix_for(self.s, lat, v_n, v_e, f_n, f_e)
+        dt = np.array(t1) - np.array(t0)
+        per_track = self._discretise(A, dt)
+        for m, (a, b) in enumerate(zip(t0, t1, strict=True)):
+            self._steps[a] = (b, lat[m], v_n[m], v_e[m], f_n[m], f_e[m],
+                              [(Phi[m], Qd[m]) for Phi, Qd in per_track])
 
     def _discretise(self, A: np.ndarray, dt: float) -> list[tuple[np.ndarray, np.ndarray]]:
         """Phi, Qd over ``dt`` for each track, in order: one Van Loan per distinct process
@@ -877,12 +930,9 @@ class Pipeline:
         estimate now (x and the position/velocity block of P) with each sample's INS position,
         and leave the geometry for :meth:`_flush_vor`, which runs it over every staged batch of
         every filter in one vectorised call. Its events take this batch's place in order."""
-        t = np.array([b[0] for b in batch])
-        radial = np.array([b[1] for b in batch])
-        pos = np.array([self.ins.position_at(ti) for ti in t])
-        if self.keep_history:
-            for row in zip(t, radial, pos[:, 0], pos[:, 1], pos[:, 2], strict=True):
-                self.vor_samples.append(row)
+        t = [b[0] for b in batch]
+        position_at = self.ins.position_at
+        pos = [position_at(ti) for ti in t]  # now: a late INS sample must not move it
         states = []
         for tr in self.tracks.values():
             validity = self.validity(tr)
@@ -893,10 +943,12 @@ class Pipeline:
             else:
                 tr.reacquiring_spans.append([float(t[0]), float(t[-1])])
                 tr.reacquiring_open = True
-            states.append((tr.filt.full_state()[0], tr.filt.P[0, :4, :4].copy(), validity))
+            f = tr.filt
+            f.flush()
+            states.append((f.x[0].copy(), f.P[0, :4, :4].copy(), validity))
         updated = next(iter(self.tracks.values())).filt.stats.updates > 0
         recent = self.gnss_source is not None and not self.integrity.excluded
-        self._staged_vor.append((t, radial, pos, np.maximum(t - self.t_filter, 0.0), states, updated, recent))
+        self._staged_vor.append((batch, pos, self.t_filter, states, updated, recent))
         self.events.append(STAGED)  # where this batch's profile points go
 
     def _flush_vor(self) -> None:
@@ -907,12 +959,18 @@ class Pipeline:
             return
         tracks = list(self.tracks.values())
         sizes = np.array([len(b[0]) for b in staged])
-        dt = np.concatenate([b[3] for b in staged])
-        radial = np.concatenate([b[1] for b in staged])
-        pos = np.concatenate([b[2] for b in staged])
+        samples = np.array([v for b in staged for v in b[0]])  # t, radial
+        t_all, radial = samples[:, 0], samples[:, 1]
+        pos = np.array([p for b in staged for p in b[1]])
+        dt = np.maximum(t_all - np.repeat([b[2] for b in staged], sizes), 0.0)
+        if self.keep_history:
+            self.vor_samples.extend(np.column_stack([t_all, radial, pos[:, :3]]))
         rep = len(tracks)
-        x = np.concatenate([np.repeat(np.stack([b[4][j][0] for b in staged]), sizes, axis=0) for j in range(rep)])
-        P4 = np.concatenate([np.repeat(np.stack([b[4][j][1] for b in staged]), sizes, axis=0) for j in range(rep)])
+        x = np.zeros((rep * len(t_all), tracks[0].filt.space.n))
+        for j, tr in enumerate(tracks):
+            x[j * len(t_all):(j + 1) * len(t_all), tr.filt.index] = np.repeat(
+                np.stack([b[3][j][0] for b in staged]), sizes, axis=0)
+        P4 = np.concatenate([np.repeat(np.stack([b[3][j][1] for b in staged]), sizes, axis=0) for j in range(rep)])
         P_rr = position_covariance_after(P4, np.tile(dt, rep))
         bearing, err, sigma, ned = self._vor_errors(x, P_rr, np.tile(dt, rep), np.tile(radial, rep),
                                                     np.tile(pos[:, 0], rep), np.tile(pos[:, 1], rep),
@@ -923,7 +981,8 @@ class Pipeline:
         max_sigma = self.s.calibration.max_point_sigma_deg
         out: list[list[dict]] = []
         lo = 0
-        for (t, _, _, _, states, updated, recent), n in zip(staged, sizes, strict=True):
+        for (_, _, _, states, updated, recent), n in zip(staged, sizes, strict=True):
+            t = t_all[lo:lo + n]
             evs: list[dict] = []
             for j, tr in enumerate(tracks):
                 sl = slice(j * n_all + lo, j * n_all + lo + n)

@@ -48,6 +48,18 @@ class Rows:
         self._blocks[-1][j] = row
         self.n += 1
 
+    def extend(self, rows: np.ndarray) -> None:
+        """Append many rows (k, width) at once."""
+        i = 0
+        while i < len(rows):
+            j = self.n % self.block
+            if j == 0:
+                self._blocks.append(np.empty((self.block, self.width)))
+            k = min(self.block - j, len(rows) - i)
+            self._blocks[-1][j:j + k] = rows[i:i + k]
+            self.n += k
+            i += k
+
     def __len__(self) -> int:
         return self.n
 
