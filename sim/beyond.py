@@ -175,6 +175,35 @@ def run_case(c: Case, laser_only: analysis.FilterResult | None = None) -> dict:
     return out
 
 
+EAST_STARTS = tuple(float(b) for b in range(0, 360, 45))
+PHASES = ((0, 1), (1, 0))
+
+
+def east_sweep(base: Scenario, progress=lambda msg: None, starts=EAST_STARTS, phases=PHASES) -> list[dict]:
+    """The 3 km east target's sigma_cal against the orbit's start bearing and the phase of the
+    alternation (VOR first or target first): at 1, 1.5 and 2 circuits and over the last circuit
+    (mean and max of the values just after each update). Where the orbit ends relative to the
+    target and which shot falls at exactly 2 circuits move the 2-circuit value along a saw-tooth;
+    the last-circuit mean shows what the geometry gives whatever the instant."""
+    out = []
+    for start in starts:
+        progress(f"beyond: target 3 km east, orbit starting at bearing {start:.0f}")
+        for cycle in phases:
+            s = with_target(base, 0.0, 3000.0).replace(**{"orbit.start_bearing_deg": start,
+                                                           "sensors.target_cycle": list(cycle)})
+            traj = generate(s, s.filter.step_s)
+            r = analysis.analyse(s, traj, [LASER])[LASER.name]
+            idx = analysis.at_circuits(s, traj, list(CIRCUITS))
+            progress_c = analysis.bearing_progress(s, traj) / 360.0
+            last = r.measured & (progress_c >= max(progress_c.max() - 1.0, 0.0))
+            v = r.cal_sigma_true_post_deg
+            out.append({"start_bearing_deg": start, "target_cycle": list(cycle),
+                        "sigma_cal_true_deg": [float(v[k]) for k in idx],
+                        "target_at_2_circuits": int(analysis.laser_targets(s, traj)[idx[-1]]),
+                        "last_circuit_mean_deg": float(v[last].mean()), "last_circuit_max_deg": float(v[last].max())})
+    return out
+
+
 def run(base: Scenario | None = None, progress=lambda msg: None) -> list[dict]:
     """Every configuration of the study, in order."""
     base = base or config.load()

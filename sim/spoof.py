@@ -186,6 +186,7 @@ def summary(spoofed: SpoofRuns, honest: SpoofRuns, shot_s: float, start_s: float
         "detected_after_spoof_start_s": _quantiles(spoofed.detected_t[found] - start_s),
         "exceeds_3_sigma_s": _quantiles(spoofed.exceeds_t[found]),
         "false_alarm_runs": int(np.sum(np.isfinite(honest.detected_t))),
+        "false_alarm_t_s": sorted(float(v) for v in honest.detected_t[np.isfinite(honest.detected_t)]),
         "fixes_refused_unspoofed": int(honest.refused.sum()), "fixes_checked_unspoofed": int(honest.checked.sum()),
         "fixes_refused_rate_unspoofed": float(honest.refused.sum() / max(honest.checked.sum(), 1)),
         "false_alarm_per_fix": integrity.FALSE_ALARM,
@@ -225,5 +226,6 @@ def run(base: Scenario, runs: int = 100, seed: int = 12, truth: str = "nonlinear
     out = summary(spoofed, honest, s.sensors.measurement_interval_s, s.faults.gnss_spoof_start_s)
     out.update({"seed": seed, "truth": truth, "spoof_m": s.faults.gnss_spoof_m,
                 "spoof_start_s": s.faults.gnss_spoof_start_s, "spoof_ramp_s": s.faults.gnss_spoof_ramp_s,
-                "grade": s.gnss.grade, "rollback_s": ROLLBACK_S})
+                "grade": s.gnss.grade, "rollback_s": ROLLBACK_S, "persist": integrity.PERSIST,
+                "shot_s": s.sensors.measurement_interval_s})
     return out

@@ -46,6 +46,16 @@ def test_published_profile_stays_within_three_sigma_while_the_live_aided_filter_
     assert result["spoofed_live"]["worst_epoch_runs_outside"] == RUNS
 
 
+def test_the_study_report_states_them(result):
+    from vorcal_link.commands.beyond import spoof_lines
+
+    text = "\n".join(spoof_lines(result, RUNS, 3))
+    assert f"| missed detections (spoofed runs never excluded) | 0 of {RUNS} |" in text
+    assert f"{result['within_3_shots']} of {RUNS} within 3 shots (90 s)" in text
+    assert "`vorcal beyond --spoof-runs 6 --spoof-seed 3`" in text
+    assert f"| published | {result['spoofed_published']['fraction_outside_3_sigma']:.2%} |" in text
+
+
 def test_fly_is_seeded():
     s = config.load(overrides={"orbit.circuits": 0.1, **spoof.SPOOF})
     a = spoof.fly(s, 2, np.random.default_rng(1))
