@@ -53,6 +53,21 @@ def test_shots_on_a_target_the_scenario_lacks_or_mixed_targets_are_dropped(mod):
     assert texts["laser shots on target -1 dropped: range and angles of one instant name different targets"] == 1
 
 
+def test_one_batch_longer_than_the_ins_window_loses_nothing(mod):
+    """A 166 s sortie handed over in one batch (a gateway far behind its sender, or a caller of
+    feed_many with a whole log) is processed as in chunks: the INS buffer keeps 120 s, so the
+    pipeline must not wait for the end of the batch to use what it holds."""
+    import numpy as np
+
+    msgs = _sortie_messages(mod, SCENARIO)
+    chunked, whole = feed(Pipeline(SCENARIO), msgs), Pipeline(SCENARIO)
+    whole.feed_many(msgs)
+    assert whole.shots_by_target == chunked.shots_by_target and sum(whole.shots_by_target.values()) >= 6
+    assert not any(text.startswith("time jumped") for (_, text) in whole.notice_counts)
+    np.testing.assert_array_equal(whole.tracks["20"].filt.P, chunked.tracks["20"].filt.P)
+    np.testing.assert_array_equal(whole.tracks["20"].profile.count, chunked.tracks["20"].profile.count)
+
+
 # ------------------------------------------------------------------------------------ GNSS
 
 

@@ -377,6 +377,8 @@ class Pipeline:
         self.ins.add_position(t, math.radians(m.lat * 1e-7), math.radians(m.lon * 1e-7), m.alt / 1e3,
                               m.vx / 100.0, m.vy / 100.0)
         self._clock(t)
+        if t - (self.ins.pos_t[0] if self.t_filter is None else self.t_filter) > INS_WINDOW_S / 2:
+            self._advance()  # within a batch too: one longer than the INS window would lose its shots
 
     def _on_attitude(self, m: Any) -> None:
         self.ins.add_attitude(m.time_boot_ms / 1e3, m.roll, m.pitch, m.yaw)

@@ -65,13 +65,28 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def verdicts(rows: list[dict]) -> list[str]:
+def verdicts(rows: list[dict], mc: dict | None = None) -> list[str]:
     by = {r["key"]: r for r in rows}
     out = []
     for key, limit in TARGETS.items():
         v = by[key]["sigma_cal_true_deg"][2]
         out.append(f"- {by[key]['title']}: σ_cal at 2 circuits {v:.4f}° against ≤ {limit}°: "
                    f"**{'met' if v <= limit else 'missed'}**")
+    if mc is not None:
+        n, d = mc["runs_spoofed"], mc["delay_after_3_sigma_s"]
+        ok = mc["within_3_shots"] == n and mc["missed_detections"] == 0
+        pub, ref = mc["spoofed_published"], mc["unspoofed_reference"]
+        out.append(f"- a spoof of {mc['spoof_m']:.0f} m over {mc['spoof_ramp_s'] / 60:.0f} min, detected within 3 "
+                   f"laser shots of exceeding 3σ of the laser-INS solution: {mc['within_3_shots']} of {n} runs "
+                   f"(latest {d.get('max', float('nan')):+.0f} s), {mc['missed_detections']} missed: "
+                   f"**{'met' if ok else 'missed'}**")
+        same = pub == mc["spoofed_reference"]
+        out.append(f"- the published profile within 3σ of truth throughout: {pub['fraction_outside_3_sigma']:.2%} of "
+                   f"epochs outside 3σ in the spoofed runs (largest {pub['max_abs_ratio']:.1f}σ), the laser-only "
+                   f"filter's own rate without a spoof {ref['fraction_outside_3_sigma']:.2%}, against 0.27 % for a "
+                   "Gaussian: **" + ("exactly the laser-only filter's**: the spoof adds nothing" if same else
+                                     "not the laser-only filter's**: the spoof leaves a mark") + "; the laser-only "
+                   "filter's tails are heavier than Gaussian under nonlinear truth")
     return out
 
 
@@ -210,7 +225,7 @@ def markdown(rows: list[dict], s, mc: dict | None = None, spoof_runs: int = SPOO
         "",
         "## Against the issue's targets (2 circuits)",
         "",
-        *verdicts(rows),
+        *verdicts(rows, mc),
         "",
         f"How the single target 3 km east fares at exactly 2 circuits: σ_cal there is "
         f"{east['sigma_cal_true_deg'][2]:.4f}° (bearing {east['bearing_at_2_circuits_deg']:.0f}°, just after a "
