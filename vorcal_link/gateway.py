@@ -260,28 +260,32 @@ class Gateway:
         inner_mav = mod.MAVLink(None)
         t0_log = t0_wall = None
         batch: list[tuple[float, Any]] = []
+        stopped, validator, source, rejects = self._stop.is_set, self.validator, self.source, self.rejects
+        wrapper = asv_sdr.WRAPPER
         try:
             for rec in it:
-                if self._stop.is_set():
+                if stopped():
                     break
                 try:
                     msg = decode(rec.raw)
                 except Exception:
-                    self.rejects.reject("bad_crc_or_frame")
+                    rejects.reject("bad_crc_or_frame")
                     continue
-                if msg.get_type() == asv_sdr.WRAPPER and msg.message_type == asv_sdr.WRAP_MESSAGE_TYPE:
+                kind = msg.get_type()
+                if kind == wrapper and msg.message_type == asv_sdr.WRAP_MESSAGE_TYPE:
                     msg = asv_sdr.unwrap(msg, inner_mav)
                     if msg is None:  # a damaged frame inside
-                        self.rejects.reject("bad_crc_or_frame")
+                        rejects.reject("bad_crc_or_frame")
                         continue
-                reason = screen(msg, self.validator, self.source, rec.t_unix_s)
+                    kind = msg.get_type()
+                reason = screen(msg, validator, source, rec.t_unix_s)
                 if reason:
-                    self.rejects.reject(reason)
-                if self.source.released:  # the lock moved: what the new aircraft sent meanwhile
-                    batch.extend(screen_released(self.validator, self.source, self.rejects))
+                    rejects.reject(reason)
+                if source.released:  # the lock moved: what the new aircraft sent meanwhile
+                    batch.extend(screen_released(validator, source, rejects))
                 if reason:
                     continue
-                self.rejects.accept(msg.get_type())
+                rejects.accept(kind)
                 batch.append((rec.t_unix_s, msg))
                 if self.replay_rate:
                     t0_log = rec.t_unix_s if t0_log is None else t0_log

@@ -125,8 +125,8 @@ class LogIterator(Generic[T]):
         self._gen = gen
         self.stats = stats
 
-    def __iter__(self) -> LogIterator[T]:
-        return self
+    def __iter__(self) -> Iterator[T]:
+        return self._gen  # a for loop then runs the generator itself, not a call per record
 
     def __next__(self) -> T:
         return next(self._gen)
