@@ -9,9 +9,8 @@ failed draw into one error line (exit 2).
 The worker is a fork: it shares the modules already imported, and a job is a module-level
 function plus its (small, picklable) arguments. It leaves with its parent, however that ends:
 it ignores SIGINT (the parent reports the interrupt and ends it), it reads EOF once the parent
-is gone, and on Linux the kernel sends it SIGTERM when the parent dies. Without a fork (no
-'fork' start method, or a parent that already runs threads, where a fork is unsafe) each draw
-runs in the caller, at once.
+is gone, and the kernel sends it SIGTERM when the parent dies. Without a fork (not Linux, or a
+parent that already runs threads, where a fork is unsafe) each draw runs in the caller, at once.
 """
 
 from __future__ import annotations
@@ -54,9 +53,7 @@ def run_draw(fn: Draw, args: tuple, path: Path) -> None:
 
 
 def _die_with_parent() -> None:
-    """Linux: have the kernel send SIGTERM to this process when its parent exits (even by SIGKILL)."""
-    if not sys.platform.startswith("linux"):
-        return
+    """Have the kernel send SIGTERM to this process when its parent exits (even by SIGKILL)."""
     try:
         import ctypes
 
@@ -144,8 +141,9 @@ _worker: PlotWorker | None = None
 
 
 def can_fork() -> bool:
-    """A fork is available and safe: the 'fork' start method exists and only this thread runs."""
-    return "fork" in multiprocessing.get_all_start_methods() and threading.active_count() == 1
+    """A fork is available and safe: Linux (macOS has 'fork' too, but its system libraries are not
+    safe to use in a forked child) and only this thread runs."""
+    return sys.platform.startswith("linux") and threading.active_count() == 1
 
 
 def start(preload: tuple[str, ...] = ()) -> bool:
