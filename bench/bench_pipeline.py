@@ -29,6 +29,8 @@ from pathlib import Path
 import numpy as np
 
 os.environ.setdefault("MAVLINK20", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the command line does: BLAS threads only contend
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from sim.endpoint import run_endpoint  # noqa: E402
 from sim.trajectory import circuit_time  # noqa: E402

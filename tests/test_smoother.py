@@ -9,7 +9,7 @@ from filterpy.kalman import rts_smoother
 from vorcal_link import config, model
 from vorcal_link.estimator import ErrorStateFilter, system_matrix_for
 from vorcal_link.filters import DESIGNS, process_model
-from vorcal_link.smoother import CHUNK, History, Rows
+from vorcal_link.smoother import CHUNK, History, Rows, smooth_together
 
 S = config.load()
 
@@ -97,6 +97,24 @@ def test_records_between_anchors_are_rebuilt_as_the_forward_pass_made_them():
     np.testing.assert_array_equal(t_a, t_b)
     np.testing.assert_allclose(x_b, x_a, rtol=1e-9, atol=1e-11 * np.abs(x_a).max())
     np.testing.assert_allclose(P_b, P_a, rtol=1e-6, atol=1e-14)
+
+
+def test_histories_with_the_same_steps_share_them_and_smooth_as_alone(monkeypatch):
+    steps = 2 * CHUNK + 40
+    a, _, _, _, _ = _random_run(DESIGNS["20"], steps, seed=7)
+    b, _, _, _, _ = _random_run(DESIGNS["20"], steps, seed=7, revisions=True)  # same segments
+    c, _, _, _, _ = _random_run(DESIGNS["20"], steps, seed=8)  # other kinematics: its own steps
+    alone = [h.smooth() for h in (a, b, c)]
+    calls = []
+    raw = History._raw_steps
+    monkeypatch.setattr(History, "_raw_steps", lambda self, lo, hi: calls.append(self) or raw(self, lo, hi))
+    together = smooth_together([a, b, c])
+    chunks = -(-(steps - 1) // CHUNK)
+    assert len(calls) == 2 * chunks and calls.count(b) == 0  # a's serve b; c computes its own
+    for (ta, xa, Pa), (tb, xb, Pb) in zip(alone, together, strict=True):
+        np.testing.assert_array_equal(ta, tb)
+        np.testing.assert_array_equal(xa, xb)
+        np.testing.assert_array_equal(Pa, Pb)
 
 
 def test_rows_store_in_blocks_and_read_back_across_them():

@@ -38,9 +38,9 @@ from . import asv_sdr, attitude, calibration, geometry, gnss, kalman, measuremen
 from .analysis import cal_sigma_deg
 from .config import Scenario
 from .estimator import REACQUIRE_AFTER, ErrorStateFilter, system_matrix_for
-from .filters import DESIGNS, FilterDesign, ProcessConstants, process_model
+from .filters import DESIGNS, FilterDesign, process_model
 from .integrity import GnssIntegrity, adopt_reference
-from .smoother import History, Rows
+from .smoother import History, Rows, process_key, smooth_together
 
 INS_WINDOW_S = 120.0
 TWO_PI = 2 * math.pi
@@ -103,11 +103,6 @@ def position_covariance_after(P: np.ndarray, dt: np.ndarray) -> np.ndarray:
     n, n) whose first four states are dr_N, dr_E, dv_N, dv_E (every filter design keeps them)."""
     d = np.asarray(dt, float)[:, None, None]
     return P[..., :2, :2] + d * (P[..., :2, 2:4] + P[..., 2:4, :2]) + d**2 * P[..., 2:4, 2:4]
-
-
-def process_key(c: ProcessConstants) -> bytes:
-    """Filters with equal keys have the same Phi and Qd for the same A and dt."""
-    return b"|".join(np.ascontiguousarray(a).tobytes() for a in (c.keep, c.dropped, c.Qc, c.q_eq))
 
 
 STAGED: dict = {"type": "staged"}
@@ -1091,13 +1086,16 @@ class Pipeline:
         the smoothed positions. Needs ``keep_history``."""
         out = {}
         v = self.vor_samples.all()
+        smoothable = [name for name, tr in self.tracks.items() if name not in self.gnss_replaced
+                      and tr.history is not None and len(tr.history) >= 2]
+        smoothed = dict(zip(smoothable, smooth_together([self.tracks[n].history for n in smoothable]), strict=True))
         for name, tr in self.tracks.items():
             if name in self.gnss_replaced:
                 continue  # below: the reference's (the spoofed stretch has no trustworthy history)
-            if tr.history is None or len(tr.history) < 2:
+            if name not in smoothed:
                 out[name] = tr.profile.table()
                 continue
-            ts, xs, Pss = tr.history.smooth()
+            ts, xs, Pss = smoothed.pop(name)
             prof = calibration.Profile(self.s.calibration.bin_deg)
             if len(v):
                 k = np.maximum(np.searchsorted(ts, v[:, 0], side="right") - 1, 0)

@@ -29,7 +29,7 @@ from .config import Scenario
 from .estimator import system_matrix_for
 from .filters import FilterDesign, ProcessConstants, process_constants, process_model
 
-CHUNK = 1024
+CHUNK = 512
 """Rows per storage block, and steps per block of the backward pass (bounds its temporaries)."""
 
 
@@ -199,6 +199,24 @@ class History:
     def smooth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """RTS over the whole history: times (K,), smoothed x (K, n) and the smoothed covariance
         of the first four states, position and velocity errors (K, 4, 4)."""
+        return smooth_together([self])[0]
+
+    def _raw_steps(self, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`steps` before the breaks are applied (what histories with the same process
+        model and the same segments have in common)."""
+        breaks, self.breaks = self.breaks, set()
+        try:
+            return self.steps(lo, hi)
+        finally:
+            self.breaks = breaks
+
+    def share_key(self) -> tuple:
+        """Histories with equal keys rebuild the same Phi, Qd for every chunk."""
+        return process_key(self.process), len(self), self.segments.all().tobytes()
+
+    def _backward(self):
+        """The RTS recursion as a generator: it yields each chunk's (lo, hi) and is sent that
+        chunk's :meth:`_raw_steps`; it returns (t, xs, Ps4) (see :meth:`smooth`)."""
         K = len(self)
         t = self.t.all()[:, 0].copy()
         xs = np.empty((K, self.n))
@@ -212,7 +230,9 @@ class History:
         hi = K - 1  # records lo..hi-1 are smoothed from record hi
         while hi > 0:
             lo = max(0, hi - CHUNK)
-            Phi, Q = self.steps(lo + 1, hi + 1)  # Phi[m] takes record lo+m to lo+m+1
+            Phi, Q = yield lo + 1, hi + 1  # Phi[m] takes record lo+m to lo+m+1
+            if any(lo + 1 <= b < hi + 1 for b in self.breaks):  # shared arrays: break a copy
+                Phi, Q = self._break(Phi.copy(), Q.copy(), lo + 1, hi + 1)
             x, P = self.states(lo, hi, (Phi[:-1], Q[:-1]))
             PhiP = Phi @ P
             P_pred = PhiP @ np.swapaxes(Phi, -1, -2) + Q
@@ -227,6 +247,41 @@ class History:
                 Ps4[i] = Ps_next[:4, :4]
             hi = lo
         return t, xs, Ps4
+
+
+def process_key(c: ProcessConstants) -> bytes:
+    """Filters with equal keys have the same Phi and Qd for the same A and dt."""
+    return b"|".join(np.ascontiguousarray(a).tobytes() for a in (c.keep, c.dropped, c.Qc, c.q_eq))
+
+
+def smooth_together(histories: list[History]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """:meth:`History.smooth` of each history, run side by side a chunk at a time: histories
+    with the same process model and the same segments (the shipped filters, recorded in step)
+    rebuild each chunk's Phi, Qd once between them."""
+    out: list = [None] * len(histories)
+    keys = [h.share_key() if isinstance(h, History) else None for h in histories]
+    running = {}
+    for i, h in enumerate(histories):
+        if keys[i] is None:  # another kind of history (a test's reference): its own smooth
+            out[i] = h.smooth()
+            continue
+        g = h._backward()
+        try:
+            running[i] = (g, next(g))
+        except StopIteration as done:
+            out[i] = done.value
+    while running:
+        chunk_steps: dict = {}
+        for i, (g, span) in list(running.items()):
+            key = (keys[i], span)
+            if key not in chunk_steps:
+                chunk_steps[key] = histories[i]._raw_steps(*span)
+            try:
+                running[i] = (g, g.send(chunk_steps[key]))
+            except StopIteration as done:
+                out[i] = done.value
+                del running[i]
+    return out
 
 
 def gains(P_pred: np.ndarray, PhiP: np.ndarray) -> np.ndarray:
