@@ -261,8 +261,9 @@ def test_tcp_client_reconnects_after_drop():
         peer.sendall(mod.MAVLink_vorcal_laser_range_message(1, 5000.0, 0.5, 1).pack(encoder))
         assert [m.time_usec for _, m in collect(rx, 1)] == [1]
         peer.close()
-        settle(rx, lambda: not rx.connected)
-        assert not rx.stats().connected
+        seen: list[bool] = []  # the stats as they were when polling stopped (the next poll may reconnect)
+        settle(rx, lambda: seen.append(rx.stats().connected) or not seen[-1])
+        assert seen and not seen[-1]
         listener.settimeout(2.0)
         settle(rx, lambda: rx.reconnects > 0)
         peer2, _ = listener.accept()

@@ -533,7 +533,8 @@ def test_outage_is_bridged_and_accuracy_recovers(sensor_runs):
 def test_divergence_raises_a_visible_error(sensor_runs):
     gw, events, _ = sensor_runs["divergence"]
     st = gw.pipeline.tracks["20"].status
-    assert st.diverged and st.nis > 3.0
+    # the window's joint NIS per degree of freedom, far past its chi-square bound (2.0 at 30 dof)
+    assert st.diverged and st.nis > 2.5
     errors = [e for e in events if e["type"] == "notice" and e["level"] == "error"]
     assert any("20-state filter looks divergent" in e["text"] for e in errors)
     assert not sensor_runs["clean"][0].pipeline.tracks["20"].status.diverged

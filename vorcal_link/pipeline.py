@@ -60,6 +60,10 @@ NIS_WINDOW_P = 0.999
 """Two-sided probability of the windowed-NIS bounds: a consistent filter is flagged about once
 in a thousand windows."""
 NIS_WINDOW_MIN_SHOTS = 5
+DIVERGED_P = 1e-6
+"""Upper-tail probability beyond which the windowed NIS calls a filter divergent (an error, not
+the inconsistent validity): the joint NIS is chi-square, so a consistent filter almost never
+gets there, while one that believes a sensor far better than it is does within a few shots."""
 
 MAX_INS_GAP_S = 10.0
 """Longest stretch without an INS position that a propagation step may interpolate across. Over
@@ -907,7 +911,8 @@ class Pipeline:
             e = np.array([(clat[0] - true_pos[0]) * (m + alt), (clon[0] - true_pos[1]) * (n + alt) * math.cos(lat)])
             true_err = float(np.hypot(*e))
             nees = float(e @ np.linalg.solve(P[:2, :2], e))
-        diverged = not bool(f.is_positive_definite()[0]) or (dof >= 15 and nis_sum / dof > 3.0)
+        diverged = not bool(f.is_positive_definite()[0]) or (
+            dof >= 15 and nis_sum > kalman.gate_threshold(1.0 - DIVERGED_P, dof))
         tr.status = FilterStatus(
             t=t, filter=f.name, sigma_cal_deg=float(cal_sigma_deg(P[:2, :2], bearing, rng)),
             sigma_north_m=float(math.sqrt(max(P[0, 0], 0))), sigma_east_m=float(math.sqrt(max(P[1, 1], 0))),
