@@ -657,3 +657,46 @@ def test_a_signed_clock_far_ahead_is_adopted_only_on_evidence():
     assert len(guard.confirmed) == 1 and guard.confirmed[0] > 1e6
     refused = st.rejects["signing_ahead"] - 15
     assert refused >= link.SIGNING_CONFIRM_PACKETS - 1 and st.accepted - 15 == 8 - refused
+
+
+# ---------------------------------------------------------------------------------------------
+# scenario size: refused up front, one line, exit 2, the limit stated
+# ---------------------------------------------------------------------------------------------
+
+
+_RUN_ALL = """
+import json, resource, subprocess, sys
+out = [subprocess.run([sys.executable, "-m", "vorcal_link.cli", *a], capture_output=True, text=True,
+                      stdin=subprocess.DEVNULL) for a in json.loads(sys.argv[1])]
+print(json.dumps({"runs": [[r.returncode, r.stderr] for r in out],
+                  "peak_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}))
+"""
+
+
+def test_oversized_scenarios_are_refused_before_anything_is_allocated(tmp_path):
+    """A 154 h sortie, a 1e9 m or 1e308 m radius, a crawling speed and a TOML nested 500 deep:
+    each one line naming the limit, exit 2, no file written, and no process grew past what
+    importing takes (a 154 h sortie held in memory would be gigabytes). The limit is in
+    --help."""
+    import json
+
+    nested = tmp_path / "deep.toml"
+    nested.write_text("a = " + "[" * 500 + "]" * 500 + "\n")
+    sim = ["sim", "--out", "x.tlog"]
+    cases = [([*sim, "--set", "orbit.circuits=1000"], "at most 6 h"),
+             ([*sim, "--set", "orbit.radius_m=1e9"], "at most 400000 m"),
+             ([*sim, "--set", "orbit.radius_m=1e308"], "at most 400000 m"),
+             ([*sim, "--set", "orbit.speed_mps=1e-300"], "at most 6 h"),
+             ([*sim, "--scenario", str(nested)], "nested too deeply"),
+             (["covariance", "--set", "orbit.circuits=1000"], "at most 6 h"),
+             (["montecarlo", "--set", "orbit.radius_m=1e9"], "at most 400000 m")]
+    r = subprocess.run([sys.executable, "-c", _RUN_ALL, json.dumps([a for a, _ in cases])], capture_output=True,
+                       text=True, cwd=tmp_path, timeout=300)
+    doc = json.loads(r.stdout)
+    for (args, says), (rc, err) in zip(cases, doc["runs"], strict=True):
+        assert rc == 2 and says in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, (args, err)
+    assert not (tmp_path / "x.tlog").exists()
+    assert doc["peak_mb"] < 1000, doc["peak_mb"]
+    for command in ("sim", "covariance", "montecarlo"):
+        text = " ".join(run_cli(command, "--help").stdout.split())
+        assert "at most 6 h" in text and "at most 400 km" in text, command

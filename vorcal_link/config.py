@@ -464,7 +464,7 @@ def validate(s: Scenario) -> None:
                           f"got {s.orbit.radius_m:g}")
     if sortie_duration_s(s) > MAX_SORTIE_S:
         raise ConfigError(f"orbit: {s.orbit.circuits:g} circuits of {s.orbit.radius_m:g} m at "
-                          f"{s.orbit.speed_mps:g} m/s last {sortie_duration_s(s) / 3600:.1f} h; at most "
+                          f"{s.orbit.speed_mps:g} m/s last {sortie_duration_s(s) / 3600:.4g} h; at most "
                           f"{MAX_SORTIE_S / 3600:.0f} h is simulated or analysed (fewer circuits)")
     if len(s.station.harmonics_deg) != len(s.station.harmonic_phases_deg):
         raise ConfigError("station.harmonic_phases_deg: needs one phase per harmonic")

@@ -13,7 +13,10 @@ from ..config import Scenario
 def add_scenario_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the paper's nominal sortie)")
     p.add_argument("--set", dest="overrides", action="append", metavar="KEY=VALUE", default=[],
-                   help="override a scenario field, e.g. --set sensors.range_sigma_m=10 (repeatable)")
+                   help="override a scenario field, e.g. --set sensors.range_sigma_m=10 (repeatable); a "
+                        f"sortie lasts at most {config.MAX_SORTIE_S / 3600:g} h (orbit.circuits x circumference / "
+                        f"speed) with orbit.radius_m at most {config.MAX_RADIUS_M / 1000:g} km: larger ones are "
+                        "refused")
 
 
 def scenario_from(args: argparse.Namespace) -> Scenario:
