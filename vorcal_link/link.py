@@ -539,7 +539,7 @@ def _classify_bad_data(msg: Any, signing: Any) -> str:
 
 
 TCP_MAX_CLIENTS = 8
-TCP_IDLE_S = 30.0
+TCP_IDLE_S = 300.0  # long: a sender may connect, then compute (a simulator) or stall a while
 TCP_EVICT_S = 3.0
 
 
