@@ -105,7 +105,7 @@ def plot(path: Path, x: np.ndarray, y: np.ndarray, slope: float, xlabel: str, un
 
 
 def soak_sortie(hours: float, every_min: float, out: Path) -> int:
-    circuits = math.floor(hours * 3600.0 / CIRCUIT_S * 1e4) / 1e4  # rounded down: 6 h is the limit
+    circuits = math.floor(hours * 3600.0 / CIRCUIT_S * 1e4) / 1e4  # rounded down: stay within the limit
     port = free_port(socket.SOCK_STREAM)
     sets = ["--set", f"orbit.circuits={circuits:.4f}"]
     live = start_live(f"tcpin:127.0.0.1:{port}", *sets)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from vorcal_link import cli, dialect, link, logs
+from vorcal_link import cli, config, dialect, link, logs
 
 MOD = dialect.load()
 ROOT = Path(__file__).resolve().parents[1]
@@ -172,7 +172,6 @@ def test_bias_injection_from_a_second_system_is_refused_counted_and_reported(sor
     import numpy as np
 
     from sim.station import station_error_deg
-    from vorcal_link import config
     from vorcal_link.gateway import Gateway
     from vorcal_link.pipeline import Pipeline
 
@@ -680,15 +679,16 @@ def test_oversized_scenarios_are_refused_before_anything_is_allocated(tmp_path):
     --help."""
     import json
 
+    at_most_h = f"at most {config.MAX_SORTIE_S / 3600:g} h"
     nested = tmp_path / "deep.toml"
     nested.write_text("a = " + "[" * 500 + "]" * 500 + "\n")
     sim = ["sim", "--out", "x.tlog"]
-    cases = [([*sim, "--set", "orbit.circuits=1000"], "at most 6 h"),
+    cases = [([*sim, "--set", "orbit.circuits=1000"], at_most_h),
              ([*sim, "--set", "orbit.radius_m=1e9"], "at most 400000 m"),
              ([*sim, "--set", "orbit.radius_m=1e308"], "at most 400000 m"),
-             ([*sim, "--set", "orbit.speed_mps=1e-300"], "at most 6 h"),
+             ([*sim, "--set", "orbit.speed_mps=1e-300"], at_most_h),
              ([*sim, "--scenario", str(nested)], "nested too deeply"),
-             (["covariance", "--set", "orbit.circuits=1000"], "at most 6 h"),
+             (["covariance", "--set", "orbit.circuits=1000"], at_most_h),
              (["montecarlo", "--set", "orbit.radius_m=1e9"], "at most 400000 m")]
     r = subprocess.run([sys.executable, "-c", _RUN_ALL, json.dumps([a for a, _ in cases])], capture_output=True,
                        text=True, cwd=tmp_path, timeout=300)
@@ -699,4 +699,4 @@ def test_oversized_scenarios_are_refused_before_anything_is_allocated(tmp_path):
     assert doc["peak_mb"] < 1000, doc["peak_mb"]
     for command in ("sim", "covariance", "montecarlo"):
         text = " ".join(run_cli(command, "--help").stdout.split())
-        assert "at most 6 h" in text and "at most 400 km" in text, command
+        assert at_most_h in text and "at most 400 km" in text, command

@@ -410,7 +410,7 @@ def _deepcopy(scenario: Scenario) -> Scenario:
     return copy.deepcopy(scenario)
 
 
-MAX_SORTIE_S = 6 * 3600.0
+MAX_SORTIE_S = 8 * 3600.0
 """Longest sortie the simulator, the covariance analysis and the Monte Carlo accept: they hold
 the sortie in memory (about 300 MB for six hours); a longer one is refused up front."""
 MAX_RADIUS_M = 400_000.0  # beyond any VOR's service volume (about 130 NM at altitude)
