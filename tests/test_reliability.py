@@ -414,7 +414,10 @@ def test_gateway_reconnects_after_the_endpoint_restarts(kind):
         updates_before = gw.pipeline.tracks["20"].filt.stats.updates
         if kind == "tcp":
             assert not before.link.connected
-        sim = start_sim(sim_url, sortie=RESTART_SORTIE)
+        # the restarted sim at 20x: over TCP it sends into the void until the gateway reconnects
+        # (within a second or two), and at 100x that can take it past the old clock first, when
+        # nothing is late and the restart is not seen; at 20x it is still 100 s of sortie behind
+        sim = start_sim(sim_url, sortie=RESTART_SORTIE, rate="20")
         drain(gw, sim)
         after = gw.snapshot()
     finally:
@@ -423,9 +426,8 @@ def test_gateway_reconnects_after_the_endpoint_restarts(kind):
     assert after.error is None
     # the new sim's packets were taken (how many depends on how soon a busy machine reconnects)
     assert after.link.accepted > before.link.accepted + 2_000
-    # the new sim's clock starts again: re-based after a second of agreeing streams, or (at 100x
-    # real time a second is 100 s of sortie) caught up with the old clock first, its packets
-    # until then refused as late
+    # the new sim's clock starts again: re-based after a second of agreeing streams, or caught up
+    # with the old clock first, its packets until then refused as late
     assert after.link.sender_restarts >= 1 or after.link.rejects.get("time_backwards", 0) > 1000
     assert gw.pipeline.tracks["20"].filt.stats.updates > updates_before + 5
     if kind == "tcp":
