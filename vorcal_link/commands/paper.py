@@ -704,15 +704,16 @@ def _drop_comment(drop: dict[str, list[dict[str, Any]]], full: float, matched: d
 
 
 def _undone(n: dict[str, Any]) -> str:
-    return """## Not reproduced
-
-- "The inclusion of the bias in the Kalman filter did not improve the calibration error significantly"
-  (§6.2 c): the filter has no azimuth-bias state, so this is not run.
-- Laser returns from objects near the station and outlier tests (§6.2 b) are not in this report; the
+    items = []
+    if n.get("bias", {}).get("state") is None:  # when it runs, its claim is in the table above
+        items.append('"The inclusion of the bias in the Kalman filter did not improve the calibration error '
+                     'significantly"\n  (§6.2 c): the filter has no azimuth-bias state, so this is not run.')
+    items += ["""Laser returns from objects near the station and outlier tests (§6.2 b) are not in this report; the
   simulator can inject outliers (`faults.outlier_fraction`). The systematic position error of §6.2 f is
   run on our filter, not on the paper's: ours linearises about its own estimate, so what the paper's
-  linearisation about the INS position did with a 50 m error is not reproduced.
-- The paper's figures are reproduced in content, not in their exact layout or scales."""
+  linearisation about the INS position did with a 50 m error is not reproduced.""",
+              "The paper's figures are reproduced in content, not in their exact layout or scales."]
+    return "## Not reproduced\n\n" + "\n".join(f"- {t}" for t in items)
 
 
 # --------------------------------------------------------------------------- figures
