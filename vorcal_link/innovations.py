@@ -89,9 +89,6 @@ class InnovationWindow:
         self.on[runs] = False
         self.Y[runs] = 0.0
 
-    def clear(self) -> None:
-        self.__init__(self.runs, self.size)
-
     def stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The window's innovations Y (runs, M) in time order, their joint covariance Sigma
         (runs, M, M) and the mask (runs, M) of the components that count."""
