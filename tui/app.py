@@ -22,6 +22,7 @@ from textual import work
 from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
+from textual.css.query import NoMatches
 from textual.reactive import reactive
 from textual.widgets import DataTable, Footer, Header
 from textual.worker import get_current_worker
@@ -164,6 +165,12 @@ class VorcalApp(App[None]):
         if snap is None or snap is self.drawn:
             return
         self.drawn = snap
+        try:
+            self._draw(snap)
+        except NoMatches:  # the timer fired while the app was closing and its panels were gone
+            pass
+
+    def _draw(self, snap: Snapshot) -> None:
         name = self.selected
         prof = snap.profiles.get(name)
         now = time.monotonic()
