@@ -8,8 +8,12 @@ HEARTBEAT and SYS_STATUS 1 Hz) and times:
   b)  ``iter_tlog`` framing, decoding only ATTITUDE and GLOBAL_POSITION_INT with ``mav.decode``
   b2) as b, with our CRC check on those two ids as well
   c)  ``iter_tlog`` framing alone
+  f)  framing with CRC checks on every id, as ``vorcal process`` asks for, three ways: the block
+      scanner (``iter_tlog``), the reference scanner it hands damage to (one record at a time),
+      and mavutil's own framing (``recv_msg`` with its CRC check, no decode skipped)
 
-and prints messages per second (of the whole file) and the ratio b/a.
+and prints messages per second (of the whole file), microseconds per record for the framing,
+and the ratios b/a and block/reference.
 Run: ``python bench/bench_decode.py [n_messages]``.
 """
 
@@ -20,6 +24,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from itertools import chain
 from pathlib import Path
 
 os.environ["MAVLINK20"] = "1"  # before mavutil is imported
@@ -27,7 +32,8 @@ os.environ["MAVLINK20"] = "1"  # before mavutil is imported
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavcommon  # noqa: E402
 
-from vorcal_link.logs import TlogWriter, crc_extra_map, iter_tlog  # noqa: E402
+from vorcal_link import logs  # noqa: E402
+from vorcal_link.logs import LogStats, TlogWriter, crc_extra_map, iter_tlog  # noqa: E402
 
 WANTED = ("ATTITUDE", "GLOBAL_POSITION_INT")
 
@@ -77,6 +83,30 @@ def run_iter_tlog(path: Path, crc: bool = False, decode: bool = True) -> int:
     return n
 
 
+def run_framing(path: Path, fast: bool) -> int:
+    """Frame every record with its CRC checked, building the records; decode nothing."""
+    crc_extra = crc_extra_map(mavcommon)
+    if fast:
+        it = iter_tlog(path, crc_extra=crc_extra)
+    else:
+        stats = LogStats(path=str(path))
+        it = chain.from_iterable(logs._tlog_runs(path, stats, False, crc_extra, None, fast=False))
+    n = 0
+    for _rec in it:
+        n += 1
+    return n
+
+
+def run_mavutil_framing(path: Path) -> int:
+    """mavutil's framing and CRC check; it decodes every message too (it cannot not)."""
+    conn = mavutil.mavlink_connection(str(path), dialect="common")
+    n = 0
+    while conn.recv_msg() is not None:
+        n += 1
+    conn.close()
+    return n
+
+
 def best_of(fn: Callable[[], int], repeat: int = 3) -> tuple[float, int]:
     best = float("inf")
     n = 0
@@ -106,6 +136,17 @@ def main() -> None:
             rates[name[:2].strip()] = n / secs
             print(f"{name:38s} {n / secs:>10,.0f} msg/s  ({got} yielded, {secs:.3f} s)")
         print(f"ratio b/a = {rates['b'] / rates['a']:.1f}, b/a2 = {rates['b'] / rates['a2']:.1f}")
+        print("framing, CRC checked on every id (microseconds per record, best of 5):")
+        us = {}
+        for name, fn in [("block scanner (iter_tlog)", lambda: run_framing(path, True)),
+                         ("reference scanner", lambda: run_framing(path, False)),
+                         ("mavutil recv_msg", lambda: run_mavutil_framing(path))]:
+            secs, got = best_of(fn, 5)
+            us[name] = secs / n * 1e6
+            print(f"  {name:36s} {us[name]:7.3f} us/record  ({got} records)")
+        block = us["block scanner (iter_tlog)"]
+        print(f"ratio block/reference = {us['reference scanner'] / block:.1f}, "
+              f"block/mavutil = {us['mavutil recv_msg'] / block:.1f}")
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ import json
 import logging
 import math
 import mmap
+import operator
 import os
 import re
 import struct
@@ -38,8 +39,9 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Collection, Iterator, Mapping
+from collections.abc import Callable, Collection, Generator, Iterator, Mapping
 from dataclasses import dataclass
+from itertools import chain, repeat
 from pathlib import Path
 from typing import IO, Any, Generic, NamedTuple, TypeVar
 
@@ -121,9 +123,12 @@ T = TypeVar("T")
 class LogIterator(Generic[T]):
     """An iterator over log records that carries its :class:`LogStats`."""
 
-    def __init__(self, gen: Iterator[T], stats: LogStats) -> None:
+    def __init__(
+        self, gen: Iterator[T], stats: LogStats, close: Callable[[], None] | None = None
+    ) -> None:
         self._gen = gen
         self.stats = stats
+        self._close = close
 
     def __iter__(self) -> Iterator[T]:
         return self._gen  # a for loop then runs the generator itself, not a call per record
@@ -133,7 +138,7 @@ class LogIterator(Generic[T]):
 
     def close(self) -> None:
         """Release the file early (generators otherwise close it when collected)."""
-        close = getattr(self._gen, "close", None)
+        close = self._close or getattr(self._gen, "close", None)
         if close is not None:
             close()
 
@@ -163,6 +168,52 @@ def crc_extra_map(module: Any, msgids: Collection[int] | None = None) -> dict[in
     mmap_ = module.mavlink_map
     ids = mmap_.keys() if msgids is None else [i for i in msgids if i in mmap_]
     return {i: mmap_[i].crc_extra for i in ids}
+
+
+_MAX_CRC_BYTES = 9 + 255 + 1  # a MAVLink 2 header after the magic, the payload, CRC_EXTRA
+_crc_tables: tuple[Any, Any] | None = None
+
+
+def _x25_tables() -> tuple[Any, Any]:
+    """Tables that turn the CRC of many frames into a gather and an XOR reduction (numpy).
+
+    The X.25 step is linear over GF(2) in (crc, byte), so for a message of ``m`` bytes
+    ``crc = A[m] ^ XOR_j R[m - 1 - j][d_j]``: ``R[z][v]`` is what byte value ``v`` contributes
+    when ``z`` bytes follow it (its step from a zero CRC, then ``z`` zero bytes), and ``A[m]``
+    is the CRC of ``m`` zero bytes from the 0xFFFF seed. Built once, 265 steps over 256 values.
+    """
+    global _crc_tables
+    if _crc_tables is None:
+        import numpy as np
+
+        def step(crc: Any, byte: Any) -> Any:
+            tmp = (byte ^ crc) & 0xFF
+            tmp = (tmp ^ (tmp << 4)) & 0xFF
+            return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+
+        r = np.empty((_MAX_CRC_BYTES, 256), np.uint32)
+        r[0] = step(np.zeros(256, np.uint32), np.arange(256, dtype=np.uint32))
+        a = np.empty(_MAX_CRC_BYTES + 1, np.uint32)
+        a[0] = 0xFFFF
+        for z in range(1, _MAX_CRC_BYTES):
+            r[z] = step(r[z - 1], np.uint32(0))
+        for m in range(1, _MAX_CRC_BYTES + 1):
+            a[m] = step(a[m - 1], np.uint32(0))
+        _crc_tables = (r.astype(np.uint16).ravel(), a.astype(np.uint16))
+    return _crc_tables
+
+
+def mavlink_crc_many(data: Any, crc_extra: Any) -> Any:
+    """:func:`mavlink_crc` of every row of an (N, m) uint8 array, each followed by its own
+    CRC_EXTRA byte (N values), as N uint16: one gather and one XOR reduction over all rows."""
+    import numpy as np
+
+    r, a = _x25_tables()
+    n, m = data.shape
+    # Row j of the message has m - j bytes after it (the CRC_EXTRA byte included).
+    idx = data + np.arange(m * 256, 0, -256, dtype=np.intp)
+    crc = np.bitwise_xor.reduce(r.take(idx), axis=1) if m else np.zeros(n, np.uint16)
+    return crc ^ r.take(crc_extra) ^ a[m + 1]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -397,41 +448,231 @@ def _resync(
             return q
 
 
-def _tlog_records(
+def _tlog_runs(
     path: Path,
     stats: LogStats,
     salvage: bool,
     crc_extra: Mapping[int, int] | None,
     msgids: Collection[int] | None,
-) -> Iterator[TlogRecord]:
+    fast: bool = True,
+) -> Generator[Iterator[TlogRecord], None, None]:
+    """A tlog's records as a sequence of runs, for ``itertools.chain.from_iterable``: lists of
+    clean records from the block scanner, and the reference scanner's own generator wherever
+    anything is less than clean (damage, a truncated tail), started at the first such record
+    with the same state, so the records and stats are the same either way. ``fast=False``
+    runs the reference scanner over the whole file.
+
+    Chaining the runs keeps a generator frame out of the path of every record; ``stats``
+    frames and records are added at the end, or when an error or an early close ends the
+    read, as the reference does.
+    """
     with open(path, "rb") as f:
-        size = os.fstat(f.fileno()).st_size
-        if size == 0:
+        end = os.fstat(f.fileno()).st_size
+        if end == 0:
             return
         buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    crc_ids = crc_extra if crc_extra else None
+    wanted = frozenset(msgids) if msgids is not None else None
+    tally = [0, 0]  # frames, records not yet added to stats
+    state: list[Any] = [0, None, False]  # pos, last good timestamp, reference run finished
+    scalar: Generator[TlogRecord, None, None] | None = None
     try:
-        yield from _tlog_scan(buf, size, path, stats, salvage, crc_extra, msgids)
+        scanner = _BlockScanner(buf, end, salvage, crc_ids, wanted) if fast else None
+        while state[0] < end:
+            if scanner is not None:
+                pos, last_t = state[0], state[1]
+                run, frames_upto, n_frames, pos, last_t, clean = scanner.block(pos, last_t)
+                state[0], state[1] = pos, last_t
+                if run is not None:
+                    recs, left, n_recs = run
+                    try:
+                        yield recs
+                    except GeneratorExit:  # closed early: count what the reference would have
+                        done = n_recs - operator.length_hint(left)
+                        tally[0] += frames_upto[done - 1] if done else 0
+                        tally[1] += done
+                        raise
+                    tally[1] += n_recs
+                tally[0] += n_frames
+                if clean:
+                    continue
+            stop = end if scanner is None else min(end, state[0] + _SCALAR_BYTES)
+            state[2] = False
+            scalar = _scan_scalar(buf, end, path, stats, salvage, crc_ids, wanted, stop,
+                                  state, tally)
+            yield scalar
+            scalar = None
+            if not state[2]:
+                return  # it raised (DamagedLogError): the read is over, as the reference's is
     finally:
+        if scalar is not None:
+            scalar.close()
+        _add_tally(stats, tally)
         buf.close()
 
 
-def _tlog_scan(
+def _add_tally(stats: LogStats, tally: list[int]) -> None:
+    stats.frames += tally[0]
+    stats.records += tally[1]
+    tally[0] = tally[1] = 0
+
+
+_BLOCK_BYTES = 1 << 20
+"""File bytes framed per block on the fast path (about 20,000 records): big enough that numpy's
+per-call cost vanishes, small enough that memory stays flat however long the log."""
+_SCALAR_BYTES = 4096
+"""After an anomaly the reference scanner frames this much before the fast path resumes."""
+
+
+class _BlockScanner:
+    """The fast path: frames a block of the file with one Python loop that only follows the
+    length bytes, then checks the block's records with numpy (CRCs grouped by length, and
+    what salvage would require) and builds their records in bulk."""
+
+    def __init__(
+        self,
+        buf: mmap.mmap,
+        end: int,
+        salvage: bool,
+        crc_ids: Mapping[int, int] | None,
+        wanted: frozenset[int] | None,
+    ) -> None:
+        import numpy as np
+        from numpy.lib.stride_tricks import sliding_window_view
+
+        self.np, self.windows = np, sliding_window_view
+        self.buf, self.end, self.salvage = buf, end, salvage
+        keys = sorted(crc_ids) if crc_ids else [-1]
+        self.crc_keys = np.array(keys, np.int64)
+        self.crc_vals = np.array([crc_ids[k] for k in keys] if crc_ids else [0], np.intp)
+        self.has_crc = bool(crc_ids)
+        self.wanted = None if wanted is None else np.array(sorted(wanted), np.int64)
+
+    def block(
+        self, pos: int, last_t: float | None
+    ) -> tuple[
+        tuple[Iterator[TlogRecord], Iterator[int], int] | None,
+        list[int], int, int, float | None, bool,
+    ]:
+        """The clean run of records from ``pos`` within one block: the wanted ones' records
+        (an iterator, one whose remaining length tells how many were read, their number; None
+        if there are none), the frames counted up to each of them, all frames, where the run
+        stopped, the last timestamp, and whether it stopped cleanly (at the block's end, not
+        at something for the reference scanner)."""
+        np, end = self.np, self.end
+        lim = min(end, pos + _BLOCK_BYTES)
+        blk = self.buf[pos:lim]
+        size = len(blk)
+        starts: list[int] = []
+        add = starts.append
+        p = 0
+        # Follow the length bytes while a whole header (18 bytes: what the reference's
+        # inline path needs) and the whole record are in the block.
+        while p + 18 <= size:
+            magic = blk[p + 8]
+            if magic == MAVLINK2_MAGIC:
+                q = p + 20 + blk[p + 9] + (_SIGNATURE_LEN if blk[p + 10] & 1 else 0)
+            elif magic == MAVLINK1_MAGIC:
+                q = p + 16 + blk[p + 9]
+            else:
+                break
+            if q > size:
+                break
+            add(p)
+            p = q
+        if not starts:  # damage (or a block too small for a record): the reference's job
+            return None, [], 0, pos, last_t, False
+        # Clean if the loop stopped for want of bytes in a block that does not end the file.
+        clean = lim < end and (p + 18 > size or blk[p + 8] in (MAVLINK1_MAGIC, MAVLINK2_MAGIC))
+        s = np.array(starts, np.intp)
+        u8 = np.frombuffer(blk, np.uint8)
+        v2 = u8[s + 8] == MAVLINK2_MAGIC
+        msgid = np.where(
+            v2,
+            u8[s + 15].astype(np.int64)
+            | (u8[s + 16].astype(np.int64) << 8)
+            | (u8[s + 17].astype(np.int64) << 16),
+            u8[s + 13],
+        )
+        stops = np.append(s[1:], p)
+        ok = np.ones(len(s), bool)
+        need = np.zeros(len(s), bool)
+        if self.has_crc:
+            k = np.searchsorted(self.crc_keys, msgid)
+            k[k == len(self.crc_keys)] = 0
+            need = self.crc_keys[k] == msgid
+            if need.any():
+                ok[need] = self._crc_ok(u8, s[need], v2[need], self.crc_vals[k[need]])
+        if self.salvage and not need[-1] and not _chain_ok(self.buf, pos + p, end):
+            ok[-1] = False  # the reference's check for an impostor decides this one
+        n_ok = len(s) if ok.all() else int(np.argmin(ok))
+        if n_ok < len(s):
+            clean = False
+            p = starts[n_ok]
+        if n_ok == 0:
+            return None, [], 0, pos + p, last_t, clean
+        s, stops, msgid = s[:n_ok], stops[:n_ok], msgid[:n_ok]
+        ts = self.windows(u8, 8)[s].view(">u8").ravel().astype(np.float64) / 1e6
+        last_t = float(ts[-1])
+        if self.wanted is None:
+            sel = np.arange(n_ok)
+        else:
+            sel = np.flatnonzero(np.isin(msgid, self.wanted))
+            s, stops, msgid, ts = s[sel], stops[sel], msgid[sel], ts[sel]
+            if not len(sel):
+                return None, [], n_ok, pos + p, last_t, clean
+        # Records are made as they are read, each in C (map, zip, slice; tuple.__new__ instead
+        # of the NamedTuple's own __new__, a Python function), so a block's worth never lives
+        # at once: a list of them would cost as much again in garbage collection.
+        offsets = iter((s + pos).tolist())  # what is left of it says how many were read
+        raws = map(blk.__getitem__, map(slice, (s + 8).tolist(), stops.tolist()))
+        fields = zip(ts.tolist(), msgid.tolist(), raws, offsets, strict=True)
+        recs = map(tuple.__new__, repeat(TlogRecord), fields)
+        return (recs, offsets, len(s)), (sel + 1).tolist(), n_ok, pos + p, last_t, clean
+
+    def _crc_ok(self, u8: Any, s: Any, v2: Any, extra: Any) -> Any:
+        """Do the frames at ``s`` carry the CRC of their header and payload (and CRC_EXTRA)?
+
+        Grouped by the number of bytes under the CRC, each group is one (N, m) array."""
+        np = self.np
+        body = s + 9  # the CRC covers the header after the magic byte, then the payload
+        m = np.where(v2, 9, 5) + u8[s + 9]
+        crc_at = body + m
+        got = u8[crc_at].astype(np.uint16) | (u8[crc_at + 1].astype(np.uint16) << 8)
+        ok = np.empty(len(s), bool)
+        for mm in np.unique(m).tolist():
+            g = np.flatnonzero(m == mm)
+            rows = self.windows(u8, mm)[body[g]]
+            ok[g] = mavlink_crc_many(rows, extra[g]) == got[g]
+        return ok
+
+
+def _scan_scalar(
     buf: mmap.mmap,
     end: int,
     path: Path,
     stats: LogStats,
     salvage: bool,
-    crc_extra: Mapping[int, int] | None,
-    msgids: Collection[int] | None,
-) -> Iterator[TlogRecord]:
+    crc_ids: Mapping[int, int] | None,
+    wanted: frozenset[int] | None,
+    stop: int,
+    state: list[Any],
+    tally: list[int],
+) -> Generator[TlogRecord, None, None]:
+    """The reference scanner, one record at a time: frames from ``state[0]`` until the first
+    record boundary at or past ``stop``, then leaves that boundary, the last good timestamp
+    and True (finished) in ``state``.
+
+    Everything a damaged file needs (errors, resynchronisation, salvage) happens here; the
+    block scanner only hands over to it. ``tally`` collects [frames, records]; an error
+    adds them to ``stats`` at once, as the error ends the read.
+    """
     unpack_ts = _TS.unpack_from
-    crc_ids = crc_extra if crc_extra else None
-    wanted = frozenset(msgids) if msgids is not None else None
-    pos = 0
-    last_t: float | None = None
+    pos, last_t = state[0], state[1]
     frames = records = 0
+    finished = False
     try:
-        while pos < end:
+        while pos < stop:
             # Fast path, inline: a complete record, CRC-valid if its CRC was asked for.
             if end - pos >= 18:
                 magic = buf[pos + 8]
@@ -508,9 +749,14 @@ def _tlog_scan(
                 records += 1
                 yield TlogRecord(t, fr.msgid, buf[pos + 8 : pos + n], pos)
             pos += n
+        finished = True
     finally:
-        stats.frames += frames
-        stats.records += records
+        tally[0] += frames
+        tally[1] += records
+        if finished:
+            state[:] = [pos, last_t, True]
+        else:
+            _add_tally(stats, tally)
 
 
 def iter_tlog(
@@ -532,7 +778,8 @@ def iter_tlog(
     if not p.is_file():
         raise LogError(f"no such log file: {path}")
     stats = LogStats(path=str(p))
-    return LogIterator(_tlog_records(p, stats, salvage, crc_extra, msgids), stats)
+    runs = _tlog_runs(p, stats, salvage, crc_extra, msgids)
+    return LogIterator(chain.from_iterable(runs), stats, close=runs.close)
 
 
 # ---------------------------------------------------------------------------------------------
