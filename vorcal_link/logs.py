@@ -4,6 +4,9 @@ A log file is just another message source for the pipeline, so reading is built 
 :func:`iter_tlog` frames packets by their headers and never decodes a payload; the caller
 decodes only the message ids it needs (``mav.decode(bytearray(raw))``), which is two to three
 times faster than pymavlink's ``recv_match`` loop on a long log (``bench/bench_decode.py``).
+Clean stretches of a tlog are framed a block at a time (a loop that only follows the length
+bytes, then numpy for the CRCs); damage goes to a reference scanner, one record at a time,
+whose output the block path reproduces exactly (``tests/test_tlog_scan.py``).
 
 Both writers flush on a wall-clock timer in a background thread (default every 0.5 s, and
 whether or not messages keep coming), so a recorder killed with SIGKILL loses at most about
