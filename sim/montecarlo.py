@@ -41,10 +41,10 @@ from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
-from scipy.special import chdtri  # chi2.ppf(q, k) = chdtri(k, 1 - q), without importing scipy.stats
 
 from vorcal_link import analysis, kalman, model
 from vorcal_link.analysis import FilterResult
+from vorcal_link.chisquare import chi2_isf
 from vorcal_link.config import Scenario
 from vorcal_link.estimator import ErrorStateFilter
 from vorcal_link.filters import (
@@ -71,7 +71,7 @@ Chunks draw one after another from the same rng, so a seed gives one answer for 
 of runs."""
 
 Progress = Callable[[float, str], None]
-DIVERGED_NEES = float(chdtri(2, 1e-6))
+DIVERGED_NEES = chi2_isf(1e-6, 2)
 
 
 @dataclass
@@ -165,7 +165,7 @@ class McResult:
 def nees_bounds(runs: int, dof: int, p: float = 0.99) -> tuple[float, float]:
     """Two-sided ``p`` bounds on the average of ``runs`` independent chi2(dof) values:
     N NEES_bar ~ chi2(N dof), so the bounds are chi2 quantiles over N."""
-    lo, hi = chdtri(runs * dof, [(1 + p) / 2, (1 - p) / 2])
+    lo, hi = chi2_isf((1 + p) / 2, runs * dof), chi2_isf((1 - p) / 2, runs * dof)
     return float(lo / runs), float(hi / runs)
 
 

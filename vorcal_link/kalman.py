@@ -51,11 +51,9 @@ def joseph(P: np.ndarray, K: np.ndarray, D: np.ndarray, R: np.ndarray) -> np.nda
 
 def gate_threshold(probability: float, dof: int = 1) -> float:
     """Chi-square value that a consistent normalised innovation exceeds with 1 - probability."""
-    # chdtri is the inverse survival function: the same as chi2.ppf, without importing scipy.stats;
-    # imported here, as the covariance analysis never gates (scipy.special costs a tenth of a second)
-    from scipy.special import chdtri
+    from .chisquare import chi2_isf  # the inverse survival function, without importing scipy
 
-    return float(chdtri(dof, 1.0 - probability)) if probability > 0 else np.inf
+    return chi2_isf(1.0 - probability, dof) if probability > 0 else np.inf
 
 
 def gated_update(x, P, y, D, R, threshold: float, gain_mask: np.ndarray | None = None):
