@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from functools import cached_property, lru_cache
 
 import numpy as np
-import scipy.linalg
 
 from . import geometry
 from .config import Scenario
@@ -260,6 +259,8 @@ def discretize(A: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np
     M[..., :n, n:] = Q
     M[..., n:, n:] = np.swapaxes(A, -1, -2)
     M *= dt_arr[..., None, None]
+    import scipy.linalg  # here: the plotting process imports this module and never discretises
+
     E = scipy.linalg.expm(M)
     Phi = np.swapaxes(E[..., n:, n:], -1, -2)
     Qd = Phi @ E[..., :n, n:]

@@ -71,7 +71,7 @@ def _serve(jobs, parent_end, preload: tuple[str, ...]) -> None:
     _die_with_parent()
     from . import report
 
-    report.pyplot()
+    report.load_plotting()
     for name in preload:
         try:
             importlib.import_module(name)

@@ -193,8 +193,7 @@ def model_sentence(model: str, treatment: str) -> str:
 def plot_profile(name: str, f: dict, tol: float, path: Path) -> None:
     """Error against bearing with its sigma band, filtered and smoothed (``f``'s profile tables),
     and the alignment tolerance ``tol`` (deg)."""
-    plt = report.pyplot()
-    fig, ax = plt.subplots(figsize=(9, 4.5))
+    fig, ax = report.subplots(figsize=(9, 4.5))
     for key, style in (("profile", "o-"), ("profile_smoothed", "s--")):
         tab = f.get(key)
         if tab is None:
@@ -211,4 +210,3 @@ def plot_profile(name: str, f: dict, tol: float, path: Path) -> None:
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -71,10 +71,29 @@ def text_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
 
 
 def pyplot():
-    """matplotlib.pyplot on the Agg backend, imported only when a plot is drawn."""
+    """matplotlib.pyplot on the Agg backend, imported only when a plot is drawn (for scripts; the
+    commands draw with :func:`subplots`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def load_plotting() -> None:
+    """Import what :func:`subplots` needs: matplotlib's Figure and its Agg canvas, not pyplot
+    (bench/bench_plots.py: about 0.33 s of CPU against 0.46 s with pyplot)."""
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+
+
+def subplots(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float] | None = None, **kw: Any):
+    """``(figure, axes)`` as pyplot.subplots gives them, on an Agg canvas and without pyplot: the
+    same figure and PNG, nothing registered to close afterwards."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, **kw)

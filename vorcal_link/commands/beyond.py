@@ -282,13 +282,11 @@ def beyond_outage(r: dict) -> str:
 
 
 def figure(rows: list[dict], path: Path) -> None:
-    import matplotlib
+    from matplotlib import colormaps
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(10, 5.5))
-    ax.set_prop_cycle(color=plt.get_cmap("tab20").colors[::2] + plt.get_cmap("tab20").colors[1::2])
+    fig, ax = report.subplots(figsize=(10, 5.5))
+    tab20 = colormaps["tab20"].colors
+    ax.set_prop_cycle(color=tab20[::2] + tab20[1::2])
     for r in rows:
         c = r["circuits_axis"]
         v = np.asarray(r["true_post_deg"], float)
@@ -298,4 +296,3 @@ def figure(rows: list[dict], path: Path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, ncol=2, loc="lower left")
     fig.savefig(path, dpi=110)
-    plt.close(fig)

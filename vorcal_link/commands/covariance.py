@@ -101,8 +101,7 @@ def write_outputs(results: dict[str, analysis.FilterResult], out) -> None:
 def plot_covariance(columns: dict[str, dict[str, np.ndarray]], path) -> None:
     """sigma of position N/E (true) and calibration sigma, against time and against bearing;
     ``columns`` are each filter's :func:`result_arrays`."""
-    plt = report.pyplot()
-    fig, ax = plt.subplots(3, 1, figsize=(9, 10))
+    fig, ax = report.subplots(3, 1, figsize=(9, 10))
     for name, r in columns.items():
         t = r["t_s"]
         ax[0].semilogy(t, r["sigma_north_true_m"], label=f"{name}: north")
@@ -122,4 +121,3 @@ def plot_covariance(columns: dict[str, dict[str, np.ndarray]], path) -> None:
         a.legend(fontsize=7, ncol=3)
     fig.subplots_adjust(left=0.09, right=0.98, top=0.96, bottom=0.05, hspace=0.3)  # tight_layout: +0.4 s
     fig.savefig(path, dpi=110)
-    plt.close(fig)

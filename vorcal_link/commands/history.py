@@ -156,8 +156,7 @@ def plot_trend(ident: str, name: str, rows, path: Path) -> Path:
     """Each term against the sortie date with its sigma bound; flagged changes drawn in red."""
     from .. import history
 
-    plt = report.pyplot()
-    fig, axes = plt.subplots(len(history.TERMS), 1, figsize=(8, 8), sharex=True)
+    fig, axes = report.subplots(len(history.TERMS), 1, figsize=(8, 8), sharex=True)
     x = [datetime.fromtimestamp(r.started_unix_s, UTC) for r in rows]
     for ax, term in zip(axes, history.TERMS, strict=True):
         y = [r.value.get(term) for r in rows]
@@ -176,5 +175,4 @@ def plot_trend(ident: str, name: str, rows, path: Path) -> Path:
     fig.autofmt_xdate()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

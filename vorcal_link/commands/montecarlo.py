@@ -183,8 +183,7 @@ def plot_montecarlo(results: dict[str, dict], path) -> None:
     """The paper's Fig. 8: MC sigma of the calibration error by bearing (x before, o after the
     update) against the covariance sigma (lines: true, dotted: claimed), one panel per filter.
     ``results`` are :func:`plot_inputs`."""
-    plt = report.pyplot()
-    fig, axes = plt.subplots(len(results), 1, figsize=(9, 3.2 * len(results)), squeeze=False)
+    fig, axes = report.subplots(len(results), 1, figsize=(9, 3.2 * len(results)), squeeze=False)
     for ax, (name, r) in zip(axes[:, 0], results.items(), strict=True):
         x = 360.0 * r["circuits"]
         ax.plot(x, r["cov_true_prior_deg"], "-", color="C0", lw=1, label="covariance, before update")
@@ -209,7 +208,6 @@ def plot_montecarlo(results: dict[str, dict], path) -> None:
     fig.subplots_adjust(left=0.08, right=0.98, top=1 - 0.35 / fig.get_figheight(), bottom=0.5 / fig.get_figheight(),
                         hspace=0.35)  # fixed margins: tight_layout costs more than the plot
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def compass_ticks(bearing_deg: np.ndarray, swept_deg: np.ndarray) -> tuple[np.ndarray, list[str]]:

@@ -737,9 +737,8 @@ def write_figures(n: dict[str, Any], arrays: dict[str, Any], out: Path) -> None:
 def plot_fig6(a: dict[str, Any], path: Path) -> None:
     """Position error sigma north and east (true, 20-state) over the sortie, bearing on a
     second axis (the paper associates the time axis with the aircraft's position)."""
-    plt = report.pyplot()
     f = a["filters"]["20"]
-    fig, ax = plt.subplots(figsize=(9, 4.5))
+    fig, ax = report.subplots(figsize=(9, 4.5))
     ax.semilogy(a["t"], f["sigma_n"], label="σ north (true)")
     ax.semilogy(a["t"], f["sigma_e"], label="σ east (true)")
     ax.set(xlabel="time (s)", ylabel="position error σ (m)", title="Fig. 6: position errors north and east, 20-state")
@@ -753,7 +752,6 @@ def plot_fig6(a: dict[str, Any], path: Path) -> None:
     ax.legend(lines, [line.get_label() for line in lines], fontsize=8, loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_fig7(a: dict[str, Any], path: Path) -> None:
@@ -761,11 +759,10 @@ def plot_fig7(a: dict[str, Any], path: Path) -> None:
     position on the circle, one panel per filter."""
     from .montecarlo import compass_ticks
 
-    plt = report.pyplot()
     m = np.asarray(a["measured"], bool)
     x = np.asarray(a["swept_deg"])
     filters = a["filters"]
-    fig, axes = plt.subplots(len(filters), 1, figsize=(9, 3 * len(filters)), sharex=True)
+    fig, axes = report.subplots(len(filters), 1, figsize=(9, 3 * len(filters)), sharex=True)
     ticks, labels = compass_ticks(np.asarray(a["bearing_deg"]), x)
     for ax, (name, f) in zip(np.atleast_1d(axes), filters.items(), strict=True):
         tp, tq = np.asarray(f["true_prior"]), np.asarray(f["true_post"])
@@ -782,7 +779,6 @@ def plot_fig7(a: dict[str, Any], path: Path) -> None:
     fig.suptitle("Fig. 7: calibration error by covariance analysis")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 FIG9 = (("range", "(a) range noise σ (m)", "range_sigma_m"), ("speed", "(b) speed (m/s)", "speed_mps"),
@@ -792,8 +788,7 @@ FIG9 = (("range", "(a) range noise σ (m)", "range_sigma_m"), ("speed", "(b) spe
 
 def plot_fig9(n: dict[str, Any], path: Path) -> None:
     """The four sensitivity panels at 1.5 circuits: x before, o after the update."""
-    plt = report.pyplot()
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    fig, axes = report.subplots(2, 2, figsize=(10, 7))
     for ax, (key, label, nominal) in zip(axes.flat, FIG9, strict=True):
         sw = n["sweeps"][key]
         ax.plot(sw["x"], sw["prior"], "x-", color="C0", lw=0.8, label="before update")
@@ -805,14 +800,12 @@ def plot_fig9(n: dict[str, Any], path: Path) -> None:
     fig.suptitle(f"Fig. 9: sensitivity, optimal gains, σ_cal after {g(n['scenario']['sensitivity_circuits'])} circuits")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_heading(n: dict[str, Any], arrays: dict[str, Any], path: Path) -> None:
     """(a) sigma_cal after updates over the sortie: nominal, Earth rate off, and the heading
     that gives 0.1 deg; (b) sigma_cal against the initial heading sigma."""
-    plt = report.pyplot()
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, (a1, a2) = report.subplots(1, 2, figsize=(11, 4.2))
     nom = arrays["nominal"]
     m = np.asarray(nom["measured"], bool)
     t = np.asarray(nom["t"])
@@ -836,12 +829,10 @@ def plot_heading(n: dict[str, Any], arrays: dict[str, Any], path: Path) -> None:
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_outage(a: dict[str, Any], path: Path) -> None:
-    plt = report.pyplot()
-    fig, ax = plt.subplots(figsize=(9, 3.8))
+    fig, ax = report.subplots(figsize=(9, 3.8))
     ax.axvspan(*a["blank_t"], color="0.85", label="no measurements")
     ax.plot(a["t"], a["without"], lw=1, label="no outage")
     ax.plot(a["t"], a["with"], lw=1, label="quarter-circle outage")
@@ -852,15 +843,13 @@ def plot_outage(a: dict[str, Any], path: Path) -> None:
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_reduced(n: dict[str, Any], path: Path) -> None:
     """Cost of dropping each Markov state from the 20-state filter (true sigma at 2 circuits)."""
-    plt = report.pyplot()
     full = next(r for r in n["nominal"]["summary"] if r["filter"] == "20" and r["circuits"] == 2.0)["true_post_deg"]
     drop = n["drop_one"]
-    fig, ax = plt.subplots(figsize=(9, 3.8))
+    fig, ax = report.subplots(figsize=(9, 3.8))
     width = 0.8 / len(drop)
     for j, (treatment, rows) in enumerate(drop.items()):
         cost = [100 * (r["true_2"] / full - 1) for r in rows]
@@ -872,5 +861,4 @@ def plot_reduced(n: dict[str, Any], path: Path) -> None:
     ax.legend(fontsize=8, title="dropped state treated as")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 

@@ -167,8 +167,7 @@ def plot_picks(t: np.ndarray, curves: list[tuple[str, bool, np.ndarray, np.ndarr
                window: str, top: float, title: str, path: Path) -> None:
     """sigma_cal against time, true and claimed, of each (label, is_full, true, claimed) curve,
     the ranking window shaded."""
-    plt = report.pyplot()
-    fig, ax = plt.subplots(figsize=(9, 6.5))
+    fig, ax = report.subplots(figsize=(9, 6.5))
     for what, is_full, true, claimed in curves:
         line, = ax.plot(t, true, lw=2 if is_full else 1.2, label=f"{what}: true")
         ax.plot(t, claimed, ":", color=line.get_color(), label=f"{what}: claimed")
@@ -178,7 +177,6 @@ def plot_picks(t: np.ndarray, curves: list[tuple[str, bool, np.ndarray, np.ndarr
     ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.12))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _plot_and_check(s, traj, iv, ref, r: dict[str, Any], k: int, path: Path, window: str) -> float:
