@@ -469,18 +469,22 @@ def _tlog_runs(
     frames and records are added at the end, or when an error or an early close ends the
     read, as the reference does.
     """
-    with open(path, "rb") as f:
-        end = os.fstat(f.fileno()).st_size
-        if end == 0:
-            return
-        buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    # Blocks are read from the file; the map is for the reference scanner's random access.
+    # (Every page of a map that is read stays in the process's resident set until it ends:
+    # an 8 h log would add its whole size to the peak memory.)
+    f = open(path, "rb", buffering=0)
+    end = os.fstat(f.fileno()).st_size
+    if end == 0:
+        f.close()
+        return
+    buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
     crc_ids = crc_extra if crc_extra else None
     wanted = frozenset(msgids) if msgids is not None else None
     tally = [0, 0]  # frames, records not yet added to stats
     state: list[Any] = [0, None, False]  # pos, last good timestamp, reference run finished
     scalar: Generator[TlogRecord, None, None] | None = None
     try:
-        scanner = _BlockScanner(buf, end, salvage, crc_ids, wanted) if fast else None
+        scanner = _BlockScanner(f, buf, end, salvage, crc_ids, wanted) if fast else None
         while state[0] < end:
             if scanner is not None:
                 pos, last_t = state[0], state[1]
@@ -512,6 +516,7 @@ def _tlog_runs(
             scalar.close()
         _add_tally(stats, tally)
         buf.close()
+        f.close()
 
 
 def _add_tally(stats: LogStats, tally: list[int]) -> None:
@@ -520,9 +525,9 @@ def _add_tally(stats: LogStats, tally: list[int]) -> None:
     tally[0] = tally[1] = 0
 
 
-_BLOCK_BYTES = 1 << 20
-"""File bytes framed per block on the fast path (about 20,000 records): big enough that numpy's
-per-call cost vanishes, small enough that memory stays flat however long the log."""
+_BLOCK_BYTES = 1 << 18
+"""File bytes framed per block on the fast path (about 5,000 records): numpy's per-call cost is
+already lost in the noise (as fast as 1 MB blocks), and a block's arrays take about 6 MB."""
 _SCALAR_BYTES = 4096
 """After an anomaly the reference scanner frames this much before the fast path resumes."""
 
@@ -534,6 +539,7 @@ class _BlockScanner:
 
     def __init__(
         self,
+        f: IO[bytes],
         buf: mmap.mmap,
         end: int,
         salvage: bool,
@@ -544,7 +550,7 @@ class _BlockScanner:
         from numpy.lib.stride_tricks import sliding_window_view
 
         self.np, self.windows = np, sliding_window_view
-        self.buf, self.end, self.salvage = buf, end, salvage
+        self.f, self.buf, self.end, self.salvage = f, buf, end, salvage
         keys = sorted(crc_ids) if crc_ids else [-1]
         self.crc_keys = np.array(keys, np.int64)
         self.crc_vals = np.array([crc_ids[k] for k in keys] if crc_ids else [0], np.intp)
@@ -564,8 +570,11 @@ class _BlockScanner:
         at something for the reference scanner)."""
         np, end = self.np, self.end
         lim = min(end, pos + _BLOCK_BYTES)
-        blk = self.buf[pos:lim]
+        self.f.seek(pos)
+        blk = self.f.read(lim - pos)
         size = len(blk)
+        if size != lim - pos:  # the file shrank under us: the reference meets what the map does
+            return None, [], 0, pos, last_t, False
         starts: list[int] = []
         add = starts.append
         p = 0
