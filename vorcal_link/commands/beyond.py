@@ -15,6 +15,8 @@ DEFAULT_OUT = "docs/beyond"
 SPOOF_RUNS, SPOOF_SEED = 100, 12
 TARGETS = {"target_3km_east": 0.07, "target_east_gnss_standalone": 0.015}
 """The issue's targets at 2 circuits (deg)."""
+BUDGETS = {"target_3km_east": "[target_budget.md](target_budget.md) (`python scripts/target_budget.py`)"}
+"""Where a configuration's error budget is, for a missed target."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -71,7 +73,8 @@ def verdicts(rows: list[dict], mc: dict | None = None) -> list[str]:
     for key, limit in TARGETS.items():
         v = by[key]["sigma_cal_true_deg"][2]
         out.append(f"- {by[key]['title']}: σ_cal at 2 circuits {v:.4f}° against ≤ {limit}°: "
-                   f"**{'met' if v <= limit else 'missed'}**")
+                   f"**{'met' if v <= limit else 'missed'}**"
+                   + (f"; what sets it: {BUDGETS[key]}" if v > limit and key in BUDGETS else ""))
     if mc is not None:
         n, d = mc["runs_spoofed"], mc["delay_after_3_sigma_s"]
         ok = mc["within_3_shots"] == n and mc["missed_detections"] == 0
