@@ -159,6 +159,22 @@ def test_clean_logs_are_read_the_same(tmp_path: Path, block_bytes: int | None) -
         assert ref[1] is None and len(ref[0]) == 300  # the test logs really are clean
 
 
+def test_short_frames_at_block_edges_and_the_end(tmp_path: Path, block_bytes: int | None) -> None:
+    """MAVLink 1 frames of 0 and 1 payload bytes are shorter than the 18 bytes the block path
+    needs to read a header: they go to the reference scanner, mid-file and as the last record."""
+    free = min(set(range(1, 256)) - set(mavcommon.mavlink_map))  # an id no CRC_EXTRA checks
+    tiny = [bytes([0xFE, n, 0, 1, 1, free]) + bytes(n) + b"\x00\x00" for n in (0, 1)]
+    msgs = _messages(120, 5)
+    rng = random.Random(9)
+    for i in sorted(rng.sample(range(len(msgs)), 15), reverse=True):
+        msgs.insert(i, (msgs[i][0], rng.choice(tiny)))
+    for last in tiny:
+        p = tmp_path / "tiny.tlog"
+        _write(p, [*msgs, (T0 + 99.0, last)])
+        _same(p, "short frames")
+        assert _reference(p, False, None, None)[0][-1].raw == last
+
+
 def test_damaged_logs_are_read_the_same(tmp_path: Path, block_bytes: int | None) -> None:
     data = _write(tmp_path / "clean.tlog", _messages(250, 7))
     rng = random.Random(11 + (block_bytes or 0))
