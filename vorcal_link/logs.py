@@ -578,12 +578,14 @@ class _BlockScanner:
         starts: list[int] = []
         add = starts.append
         p = 0
+        last = size - 18
+        signed = 20 + _SIGNATURE_LEN
         # Follow the length bytes while a whole header (18 bytes: what the reference's
         # inline path needs) and the whole record are in the block.
-        while p + 18 <= size:
+        while p <= last:
             magic = blk[p + 8]
             if magic == MAVLINK2_MAGIC:
-                q = p + 20 + blk[p + 9] + (_SIGNATURE_LEN if blk[p + 10] & 1 else 0)
+                q = p + (signed if blk[p + 10] & 1 else 20) + blk[p + 9]
             elif magic == MAVLINK1_MAGIC:
                 q = p + 16 + blk[p + 9]
             else:
