@@ -240,3 +240,22 @@ def test_logs_module_reads_the_recordings_we_write(live_run):
     assert len(t) == len(m) > 10_000
     assert [r.raw for r in t[:500]] == [r.raw for r in m[:500]]
     assert mod.MAVLink(None).decode(bytearray(t[0].raw)) is not None
+
+
+def test_warm_up_leaves_the_pipeline_as_it_was():
+    """The throwaway shots at a live gateway's start run on copies: every filter's state,
+    statistics and integrity window stay those of a fresh pipeline."""
+    import copy
+
+    from vorcal_link.gateway import warm_up
+    from vorcal_link.pipeline import Pipeline
+
+    pipe = Pipeline(config.load(None))
+    before = copy.deepcopy({name: tr.filt for name, tr in pipe.tracks.items()})
+    warm_up(pipe)
+    for name, tr in pipe.tracks.items():
+        f, f0 = tr.filt, before[name]
+        np.testing.assert_array_equal(f.x, f0.x)
+        np.testing.assert_array_equal(f.P, f0.P)
+        assert f.stats.updates == 0 and f.revision == 0 and (f.fix == f0.fix).all()
+        assert f.window.statistic()[2][0] == 0  # no shots in its integrity window

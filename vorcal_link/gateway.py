@@ -8,6 +8,7 @@ redraw rate are independent and nothing is dropped.
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from collections import deque
@@ -225,6 +226,8 @@ class Gateway:
 
     def _run_socket(self) -> None:
         conn, self._conn = self._conn or link.open_mavlink(self.url, signing=self.signing), None
+        warm_up(self.pipeline)  # while the socket buffers what arrives meanwhile
+        _freeze_startup()
         self._receiver = link.MavlinkReceiver(conn, source=self.source)
         self.validator = self._receiver.validator
         next_link_record = 0.0
@@ -515,6 +518,41 @@ class Gateway:
                 gnss=p.gnss_summary(), laser_target=p.target_name(p.current_target),
                 vor_source=", ".join(p.vor_sources) or None,
             )
+
+
+_frozen = False
+
+
+def _freeze_startup() -> None:
+    """Move everything built so far (modules, the dialect's tables, the pipeline) out of the
+    garbage collector's sight, once per process: its full collections then walk only what came
+    after, instead of pausing a shot's update for every object numpy and pymavlink made."""
+    global _frozen
+    if not _frozen:
+        _frozen = True
+        gc.collect()
+        gc.freeze()
+
+
+def warm_up(pipeline: Pipeline) -> None:
+    """Three throwaway laser shots (a fix, its confirmation, an update) through a copy of each
+    filter, and the integrity window's statistic: the first real shot then finds numpy's and
+    our code paths warm and the gates' chi-square quantiles cached, instead of paying for them
+    while the aircraft waits for its first profile point. The pipeline itself is untouched."""
+    import copy
+
+    from .measurements import expected_measurement
+
+    for tr in pipeline.tracks.values():
+        f = copy.deepcopy(tr.filt)
+        st = f.station
+        lat, lon, alt = np.array([st.lat + 8000.0 / 6.4e6]), np.array([st.lon]), np.array([st.alt + 1500.0])
+        z = expected_measurement(np.zeros((1, f.space.n)), lat, lon, alt, st, f.space)
+        for _ in range(3):
+            f.update(z, lat, lon, alt)
+        f.window.statistic()
+        f.corrected_position(lat, lon, alt)
+        f.is_positive_definite()
 
 
 def _file_link_stats(rejects: link.RejectCounter, eof: bool, source: SourcePolicy | None = None,

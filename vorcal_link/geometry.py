@@ -26,27 +26,22 @@ def geodetic_to_ecef(lat: np.ndarray, lon: np.ndarray, alt: np.ndarray) -> np.nd
     lat, lon, alt = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (lat, lon, alt)))
     _, n = radii(lat)
     cl = np.cos(lat)
-    return np.stack(
-        [
-            (n + alt) * cl * np.cos(lon),
-            (n + alt) * cl * np.sin(lon),
-            (n * (1 - WGS84_E2) + alt) * np.sin(lat),
-        ],
-        axis=-1,
-    )
+    out = np.empty(lat.shape + (3,))  # filled in place: np.stack costs more than the arithmetic here
+    out[..., 0] = (n + alt) * cl * np.cos(lon)
+    out[..., 1] = (n + alt) * cl * np.sin(lon)
+    out[..., 2] = (n * (1 - WGS84_E2) + alt) * np.sin(lat)
+    return out
 
 
 def ecef_to_ned_matrix(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
     """Rotation C_e^n (..., 3, 3) taking ECEF vectors into the local North-East-Down frame."""
     lat, lon = np.broadcast_arrays(np.asarray(lat, float), np.asarray(lon, float))
     sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
-    zero = np.zeros_like(lat)
-    rows = [
-        np.stack([-sl * co, -sl * so, cl], axis=-1),
-        np.stack([-so, co, zero], axis=-1),
-        np.stack([-cl * co, -cl * so, -sl], axis=-1),
-    ]
-    return np.stack(rows, axis=-2)
+    C = np.empty(lat.shape + (3, 3))
+    C[..., 0, 0], C[..., 0, 1], C[..., 0, 2] = -sl * co, -sl * so, cl
+    C[..., 1, 0], C[..., 1, 1], C[..., 1, 2] = -so, co, 0.0
+    C[..., 2, 0], C[..., 2, 1], C[..., 2, 2] = -cl * co, -cl * so, -sl
+    return C
 
 
 def ned_offset(lat0, lon0, alt0, lat, lon, alt) -> np.ndarray:

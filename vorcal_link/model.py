@@ -283,9 +283,12 @@ class Station:
         st = s.station
         return cls(np.radians(st.lat_deg), np.radians(st.lon_deg), st.alt_m)
 
-    @property
+    @cached_property
     def ecef(self) -> np.ndarray:
-        return geometry.geodetic_to_ecef(self.lat, self.lon, self.alt)
+        """Its ECEF position, computed once (every laser update of every filter reads it), read-only."""
+        e = geometry.geodetic_to_ecef(self.lat, self.lon, self.alt)
+        e.setflags(write=False)
+        return e
 
 
 def targets(s: Scenario) -> list[Station]:
