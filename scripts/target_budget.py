@@ -42,6 +42,8 @@ GOAL_DEG = 0.07
 SURVEY_SIGMA_M = 0.1
 """A survey sigma per axis to show the survey's part at (a reflector surveyed to a decimetre)."""
 AZIMUTH_BIAS_RAD = 1e-3
+SENSOR_SIGMAS = ("sensors.range_sigma_m", "sensors.azimuth_sigma_rad", "sensors.elevation_sigma_rad")
+"""The laser and resolver noise sigmas, scaled together for 'what it would take'."""
 VARIANTS = [
     ("nominal (the study's row)", {}),
     ("resolver azimuth bias carried as a random constant (§6)", {"sensors.azimuth_bias_state": "constant"}),
@@ -85,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     az_bias = float(bb.azimuth_bias_response(u)[u.k2])
     u_paper = bb.setup(s.replace(**{"sensors.target_cycle": [0]}), design)
     az_bias_paper = float(bb.azimuth_bias_response(u_paper)[u_paper.k2])
+    smoothed = beyond.run_case(next(c for c in beyond.cases(config.load()) if c.key == "target_3km_east"))
     say("variants")
     variants = [{"title": t, "set": kw, **bb.sigma_cal(s.replace(**kw), design)} for t, kw in VARIANTS]
     say("what it would take")
@@ -95,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
                                        which),
             "azimuth_sigma_mrad": 1e3 * bb.needed(s, design, "sensors.azimuth_sigma_rad", 0.2e-3,
                                                   s.sensors.azimuth_sigma_rad, GOAL_DEG, which),
+            "factor_on_laser_and_resolvers": bb.needed(s, design, SENSOR_SIGMAS, 0.1, 1.0, GOAL_DEG, which),
         }
     mc = []
     for truth in ("linear", "nonlinear"):
@@ -113,7 +117,9 @@ def main(argv: list[str] | None = None) -> int:
                "budget": parts, "groups": bb.grouped(parts), "survey": survey,
                "survey_sigma_m": SURVEY_SIGMA_M, "azimuth_bias_deg_per_rad": az_bias,
                "azimuth_bias_deg_per_rad_vor_only": az_bias_paper,
-               "variants": variants, "needed": needs, "by_bearing": by_bearing(u), "montecarlo": mc}
+               "variants": variants, "needed": needs,
+               "smoothed_profile_sigma_deg": smoothed["smoothed_profile_sigma_deg"],
+               "by_bearing": by_bearing(u), "montecarlo": mc}
     out.mkdir(parents=True, exist_ok=True)
     (out / "target_budget.json").write_text(json.dumps(numbers, indent=1) + "\n")
     (out / "target_budget.md").write_text(markdown(numbers, args))
@@ -263,14 +269,18 @@ def markdown(n: dict, args) -> str:
         "sensor sigma (in the sensor and in the filter together), σ_cal meets "
         f"{n['goal_deg']}°:",
         "",
-        report.markdown_table(["criterion", "range σ (m, was 5)", "azimuth σ (mrad, was 3.5)"], [
-            ["at exactly 2 circuits", f"≤ {need['at']['range_sigma_m']:.2f}",
-             f"≤ {need['at']['azimuth_sigma_mrad']:.2f}"],
-            ["mean over the last circuit", f"≤ {need['last_mean']['range_sigma_m']:.2f}",
-             f"≤ {need['last_mean']['azimuth_sigma_mrad']:.2f}"],
+        report.markdown_table(["criterion", "range σ (m, was 5)", "azimuth σ (mrad, was 3.5)",
+                               "range, azimuth and elevation σ together, × the paper's"], [
+            [label, f"≤ {need[key]['range_sigma_m']:.2f}", f"≤ {need[key]['azimuth_sigma_mrad']:.2f}",
+             f"≤ {need[key]['factor_on_laser_and_resolvers']:.2f}"]
+            for key, label in (("at", "at exactly 2 circuits"), ("last_mean", "mean over the last circuit"))
         ]),
         "",
-        "(bisection to 1 % of the value; each sigma alone, the other at the paper's.)",
+        "(bisection to 1 % of the value; range or azimuth alone with the other at the paper's, or all three "
+        "noise sigmas by one factor.) The offline report also gives a smoothed profile (fixed-interval RTS): for this "
+        f"configuration its σ averages {n['smoothed_profile_sigma_deg']:.4f}° over the orbit (report.md), "
+        "well under the goal, but the issue's criterion is the filter's σ_cal at 2 circuits, and that is the "
+        "one above.",
         "",
         "## Where on the orbit",
         "",

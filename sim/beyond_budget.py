@@ -227,13 +227,24 @@ def sigma_cal(s: Scenario, design, circuits: float = 2.0) -> dict[str, float]:
     return {"at": float(v[u.k2]), "last_mean": float(v[u.last].mean())}
 
 
-def needed(s: Scenario, design, key: str, lo: float, hi: float, goal: float, which: str = "at",
-           circuits: float = 2.0, rel_tol: float = 0.01) -> float | None:
-    """The largest value of scenario ``key`` in [lo, hi] at which sigma_cal (``which``: 'at' or
-    'last_mean') meets ``goal``, by bisection (sigma_cal grows with a sensor sigma); None if
-    even ``lo`` misses it."""
+def _value(s: Scenario, key: str) -> float:
+    section, name = key.split(".")
+    return float(getattr(getattr(s, section), name))
+
+
+def needed(s: Scenario, design, keys: str | tuple[str, ...], lo: float, hi: float, goal: float,
+           which: str = "at", circuits: float = 2.0, rel_tol: float = 0.01) -> float | None:
+    """The largest value v in [lo, hi] at which sigma_cal (``which``: 'at' or 'last_mean') meets
+    ``goal``, by bisection (sigma_cal grows with a sensor sigma); None if even ``lo`` misses it.
+    With one scenario key, v is its value; with several, v is a factor on all of their values
+    in ``s`` (the sensors made better together)."""
+    def scenario(v: float) -> Scenario:
+        if isinstance(keys, str):
+            return s.replace(**{keys: v})
+        return s.replace(**{k: v * _value(s, k) for k in keys})
+
     def ok(v: float) -> bool:
-        return sigma_cal(s.replace(**{key: v}), design, circuits)[which] <= goal
+        return sigma_cal(scenario(v), design, circuits)[which] <= goal
 
     if ok(hi):
         return hi

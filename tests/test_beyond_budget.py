@@ -124,3 +124,9 @@ def test_needed_finds_the_sigma_that_gives_a_goal():
     found = bb.needed(s, beyond.LASER, "sensors.range_sigma_m", 1.0, 5.0, goal, circuits=0.6)
     assert 3.0 * 0.98 <= found <= 3.0
     assert bb.needed(s, beyond.LASER, "sensors.range_sigma_m", 4.0, 5.0, goal, circuits=0.6) is None
+    # several keys: one factor on all of them
+    keys = ("sensors.range_sigma_m", "sensors.azimuth_sigma_rad")
+    goal = bb.sigma_cal(s.replace(**{"sensors.range_sigma_m": 3.0, "sensors.azimuth_sigma_rad": 2.1e-3}),
+                        beyond.LASER, 0.6)["at"]
+    found = bb.needed(s, beyond.LASER, keys, 0.2, 1.0, goal, circuits=0.6)
+    assert 0.6 * 0.98 <= found <= 0.6
