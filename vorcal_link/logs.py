@@ -488,7 +488,7 @@ def _tlog_runs(
         while state[0] < end:
             if scanner is not None:
                 pos, last_t = state[0], state[1]
-                run, frames_upto, n_frames, pos, last_t, clean = scanner.block(pos, last_t)
+                run, frame_of, n_frames, pos, last_t, clean = scanner.block(pos, last_t)
                 state[0], state[1] = pos, last_t
                 if run is not None:
                     recs, left, n_recs = run
@@ -496,7 +496,7 @@ def _tlog_runs(
                         yield recs
                     except GeneratorExit:  # closed early: count what the reference would have
                         done = n_recs - operator.length_hint(left)
-                        tally[0] += frames_upto[done - 1] if done else 0
+                        tally[0] += int(frame_of[done - 1]) + 1 if done else 0
                         tally[1] += done
                         raise
                     tally[1] += n_recs
@@ -561,11 +561,11 @@ class _BlockScanner:
         self, pos: int, last_t: float | None
     ) -> tuple[
         tuple[Iterator[TlogRecord], Iterator[int], int] | None,
-        list[int], int, int, float | None, bool,
+        Any, int, int, float | None, bool,
     ]:
         """The clean run of records from ``pos`` within one block: the wanted ones' records
         (an iterator, one whose remaining length tells how many were read, their number; None
-        if there are none), the frames counted up to each of them, all frames, where the run
+        if there are none), each one's index among the run's frames, all frames, where the run
         stopped, the last timestamp, and whether it stopped cleanly (at the block's end, not
         at something for the reference scanner)."""
         np, end = self.np, self.end
@@ -574,7 +574,7 @@ class _BlockScanner:
         blk = self.f.read(lim - pos)
         size = len(blk)
         if size != lim - pos:  # the file shrank under us: the reference meets what the map does
-            return None, [], 0, pos, last_t, False
+            return None, None, 0, pos, last_t, False
         starts: list[int] = []
         add = starts.append
         p = 0
@@ -595,19 +595,15 @@ class _BlockScanner:
             add(p)
             p = q
         if not starts:  # damage (or a block too small for a record): the reference's job
-            return None, [], 0, pos, last_t, False
+            return None, None, 0, pos, last_t, False
         # Clean if the loop stopped for want of bytes in a block that does not end the file.
         clean = lim < end and (p + 18 > size or blk[p + 8] in (MAVLINK1_MAGIC, MAVLINK2_MAGIC))
         s = np.array(starts, np.intp)
         u8 = np.frombuffer(blk, np.uint8)
         v2 = u8[s + 8] == MAVLINK2_MAGIC
-        msgid = np.where(
-            v2,
-            u8[s + 15].astype(np.int64)
-            | (u8[s + 16].astype(np.int64) << 8)
-            | (u8[s + 17].astype(np.int64) << 16),
-            u8[s + 13],
-        )
+        # MAVLink 2: the 24-bit id is bytes 15-17, the top three of a little-endian word at 14.
+        id2 = self.windows(u8, 4)[s + 14].view("<u4").ravel() >> 8
+        msgid = np.where(v2, id2, u8[s + 13]).astype(np.int64)
         stops = np.append(s[1:], p)
         ok = np.ones(len(s), bool)
         need = np.zeros(len(s), bool)
@@ -624,7 +620,7 @@ class _BlockScanner:
             clean = False
             p = starts[n_ok]
         if n_ok == 0:
-            return None, [], 0, pos + p, last_t, clean
+            return None, None, 0, pos + p, last_t, clean
         s, stops, msgid = s[:n_ok], stops[:n_ok], msgid[:n_ok]
         ts = self.windows(u8, 8)[s].view(">u8").ravel().astype(np.float64) / 1e6
         last_t = float(ts[-1])
@@ -634,15 +630,16 @@ class _BlockScanner:
             sel = np.flatnonzero(np.isin(msgid, self.wanted))
             s, stops, msgid, ts = s[sel], stops[sel], msgid[sel], ts[sel]
             if not len(sel):
-                return None, [], n_ok, pos + p, last_t, clean
-        # Records are made as they are read, each in C (map, zip, slice; tuple.__new__ instead
-        # of the NamedTuple's own __new__, a Python function), so a block's worth never lives
-        # at once: a list of them would cost as much again in garbage collection.
+                return None, None, n_ok, pos + p, last_t, clean
+        # Records are made as they are read, each in C (map, zip; tuple.__new__ instead of the
+        # NamedTuple's own __new__, a Python function), so a block's worth never lives at once:
+        # a list of tuples would cost as much again in garbage collection (bytes are not
+        # tracked by the collector, so the packets can be cut in advance).
         offsets = iter((s + pos).tolist())  # what is left of it says how many were read
-        raws = map(blk.__getitem__, map(slice, (s + 8).tolist(), stops.tolist()))
+        raws = [blk[a:b] for a, b in zip((s + 8).tolist(), stops.tolist(), strict=True)]
         fields = zip(ts.tolist(), msgid.tolist(), raws, offsets, strict=True)
         recs = map(tuple.__new__, repeat(TlogRecord), fields)
-        return (recs, offsets, len(s)), (sel + 1).tolist(), n_ok, pos + p, last_t, clean
+        return (recs, offsets, len(s)), sel, n_ok, pos + p, last_t, clean
 
     def _crc_ok(self, u8: Any, s: Any, v2: Any, extra: Any) -> Any:
         """Do the frames at ``s`` carry the CRC of their header and payload (and CRC_EXTRA)?
