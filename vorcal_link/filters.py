@@ -89,7 +89,7 @@ class FilterDesign:
 DESIGNS: dict[str, FilterDesign] = {
     "20": FilterDesign("20", model.STATES),
     "12": FilterDesign("12", INS + ("na_N", "na_E", "sa_N", "sa_E", "nw_E")),
-    "10": FilterDesign("10", INS + ("na_N", "na_E", "sa_N")),
+    "10": FilterDesign("10", INS + ("na_N", "sa_N", "sa_E")),
 }
 
 
