@@ -195,7 +195,7 @@ def test_fast_decoder_gives_the_same_messages_as_pymavlink():
     import random
 
     from vorcal_link import dialect as d
-    from vorcal_link.decode import make_decoder
+    from vorcal_link.decode import LightMessage, make_decoder
 
     mod = d.load()
     mav = mod.MAVLink(None, srcSystem=7, srcComponent=3)
@@ -210,20 +210,23 @@ def test_fast_decoder_gives_the_same_messages_as_pymavlink():
     ]
     ids = {m.get_msgId() for m in msgs}
     fast = make_decoder(mod, ids)
+    light = 0
     for m in msgs:
         raw = bytes(m.pack(mav))
         a, b = fast(raw), mod.MAVLink(None).decode(bytearray(raw))
-        assert type(a) is type(b) and a.get_srcSystem() == 7 and a.get_srcComponent() == 3
+        light += isinstance(a, LightMessage)
+        assert a.get_type() == b.get_type() and a.get_msgId() == b.get_msgId()
+        assert a.get_srcSystem() == 7 and a.get_srcComponent() == 3
         for f in b.get_fieldnames():
             va, vb = getattr(a, f), getattr(b, f)
+            assert type(va) is type(vb), (m.get_type(), f)
             assert va == vb or (isinstance(va, float) and math.isnan(va) and math.isnan(vb)), (m.get_type(), f)
-        # every attribute pymavlink sets, bar the CRC it recomputes (the log reader checked it)
-        da, db = dict(a.__dict__), dict(b.__dict__)
-        assert da.pop("_header").__dict__ == db.pop("_header").__dict__, m.get_type()
-        assert da.pop("_crc") is None and db.pop("_crc") is not None
-        assert da.keys() == db.keys(), m.get_type()
-        for k in da:
-            va, vb = da[k], db[k]
-            same = va == vb or (isinstance(va, float) and math.isnan(va) and math.isnan(vb))
-            assert same, (m.get_type(), k, va, vb)
-        assert a.to_dict() == b.to_dict(), m.get_type()
+        assert a.get_header().__dict__ == b.get_header().__dict__, m.get_type()
+        assert (a.get_seq(), a.get_crc(), a.get_signed(), a.get_link_id()) == \
+               (b.get_seq(), b.get_crc(), b.get_signed(), b.get_link_id())
+        assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf()) == raw
+        assert bytes(a.get_payload()) == bytes(b.get_payload())
+        assert a.get_fieldnames() == b.get_fieldnames() and a.fieldtypes == b.fieldtypes
+        assert a.to_dict() == b.to_dict() and str(a) == str(b), m.get_type()
+        assert a.unpacker is type(b).unpacker  # validate's length check reads it off the class
+    assert light == len(msgs) - 1  # all but the radial (its ident is a char[])

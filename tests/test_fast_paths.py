@@ -7,21 +7,39 @@ backward pass from stored kinematics, x and P kept only where an update changed 
 RTS. Reference: one message at a time (so every VOR sample is handled on its own, the moment it
 can be placed), each filter discretising its own step alone, every record's x, P, Phi and Qd
 kept exactly as the forward pass composed them, and filterpy's ``rts_smoother``.
+
+Decoding: the log replay's light messages (:mod:`vorcal_link.decode`) against pymavlink's own
+decode, message by message and as whole ``vorcal process`` reports, on the sortie and on a
+hostile copy of it (CRC-valid mutations of fields, lengths, ids and senders, duplicates, swaps,
+damaged frames).
 """
 
 from __future__ import annotations
 
+import importlib.util
+import json
+import math
+import random
+import struct
+import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
 from filterpy.kalman import rts_smoother
 
-from vorcal_link import cli, config
+from vorcal_link import cli, config, dialect, gateway, logs
+from vorcal_link.decode import LightMessage, make_decoder
 from vorcal_link.estimator import system_matrix_for
 from vorcal_link.filters import process_model
 from vorcal_link.gateway import Gateway
 from vorcal_link.pipeline import Pipeline
+
+_spec = importlib.util.spec_from_file_location("vorcal_bench_fuzz", Path(__file__).parents[1] / "bench" / "fuzz.py")
+fuzz = importlib.util.module_from_spec(_spec)
+sys.modules.setdefault(_spec.name, fuzz)
+_spec.loader.exec_module(fuzz)
 
 SORTIE_S = 420  # three laser updates after the first fix: enough for a smoother to move the profile
 
@@ -129,3 +147,97 @@ def test_filters_share_a_step_only_when_their_process_models_agree(treatment):
         np.testing.assert_array_equal(Qd, own[1])
     distinct = {id(Phi) for Phi, _ in shared}
     assert len(distinct) == (1 if treatment == "consider" else 3)
+
+
+# ---------------------------------------------------------------------------------------------
+# light decode == pymavlink decode
+# ---------------------------------------------------------------------------------------------
+
+MUTATIONS = ("float_field", "int_field", "length", "msgid", "duplicate", "drop", "seq", "sysid", "signed_flag",
+             "flip", "truncate", "noise")
+"""fuzz.mutate's single-frame mutations: most keep the CRC valid, so they reach decode and
+validation; the last three damage the frame (what salvage skips)."""
+
+
+@pytest.fixture(scope="module")
+def hostile(sortie, tmp_path_factory) -> Path:
+    """The sortie with one record in 25 mutated and one in 200 swapped with its successor."""
+    rng = random.Random(11)
+    recs = [(r.t_unix_s, r.raw) for r in logs.open_log(sortie)]
+    for k in range(100, len(recs) - 1):
+        if rng.random() < 1 / 200:
+            recs[k], recs[k + 1] = recs[k + 1], recs[k]  # arrival out of time order
+    out = bytearray()
+    for k, (t, raw) in enumerate(recs):
+        frames = [raw]
+        if k >= 100 and rng.random() < 1 / 25:  # the aircraft is heard first
+            _, a, b, i, value = fuzz.random_mutation(rng)
+            frames = fuzz.mutate(frames, rng.choice(MUTATIONS), i, a, b, value)
+        for f in frames:  # tlog records by hand: TlogWriter refuses a damaged frame
+            out += struct.pack(">Q", int(t * 1e6) & ~3) + f
+    path = tmp_path_factory.mktemp("hostile") / "hostile.tlog"
+    path.write_bytes(bytes(out))
+    return path
+
+
+def _same(va, vb) -> bool:
+    return type(va) is type(vb) and (va == vb or (isinstance(va, float) and math.isnan(va) and math.isnan(vb)))
+
+
+@pytest.mark.parametrize("which", ["sortie", "hostile"])
+def test_light_decode_equals_pymavlink_on_every_message(which, request):
+    path = request.getfixturevalue(which)
+    mod = dialect.load()
+    ids = gateway._ids_for(mod, gateway.PIPELINE_INPUTS)
+    fast, plain = make_decoder(mod, ids), mod.MAVLink(None)
+    seen: Counter[str] = Counter()
+    for rec in logs.open_log(path, salvage=True, crc_extra=logs.crc_extra_map(mod, ids), msgids=ids):
+        try:
+            b = plain.decode(bytearray(rec.raw))
+        except Exception:
+            b = None
+        try:
+            a = fast(rec.raw)
+        except Exception:
+            a = None
+        assert (a is None) == (b is None), rec.offset
+        if a is None:
+            seen["refused"] += 1
+            continue
+        assert a.get_type() == b.get_type() and a.get_msgId() == b.get_msgId(), rec.offset
+        for f in b.get_fieldnames():
+            assert _same(getattr(a, f), getattr(b, f)), (rec.offset, a.get_type(), f)
+        assert a.get_header().__dict__ == b.get_header().__dict__
+        assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq(), a.get_signed(), a.get_crc()) == \
+               (b.get_srcSystem(), b.get_srcComponent(), b.get_seq(), b.get_signed(), b.get_crc())
+        assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf()) and bytes(a.get_payload()) == bytes(b.get_payload())
+        assert a.to_dict().keys() == b.to_dict().keys()
+        if isinstance(a, LightMessage):
+            size, n = type(a).unpacker.size, rec.raw[1]
+            seen["light"] += 1
+            seen["short" if n < size else "long" if n > size else "full"] += 1
+    assert seen["light"] > 10_000 and seen["short"] > 100  # MAVLink 2 drops trailing zeros: some are short
+    if which == "hostile":
+        assert seen["long"] > 10, seen  # lengthened payloads, cut as pymavlink cuts them
+
+
+@pytest.mark.parametrize("which", ["sortie", "hostile"])
+def test_process_reports_the_same_with_pymavlink_decoding(which, request, tmp_path, monkeypatch, capsys):
+    """The whole command, light decode against pymavlink's for every message: the same report,
+    rejects counted alike."""
+    path = request.getfixturevalue(which)
+    docs = []
+    for name in ("light", "pymavlink"):
+        if name == "pymavlink":
+            monkeypatch.setattr(gateway, "make_decoder", lambda mod, ids: make_decoder(mod, ()))
+        assert cli.main(["process", str(path), "--salvage", "--out", str(tmp_path / name)]) == 0
+        docs.append(json.loads((tmp_path / name / "report.json").read_text()))
+    capsys.readouterr()
+    light, plain = docs
+    assert light == plain
+    rejects = light["link"]["rejects"]
+    if which == "sortie":
+        assert rejects == {}
+    else:  # the mutations reached every layer of validation
+        assert {"bad_length", "non_finite", "out_of_range", "other_source", "duplicate"} <= rejects.keys(), rejects
+    assert all(f["bins_filled"] > 10 for f in light["filters"].values())
