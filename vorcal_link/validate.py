@@ -87,19 +87,29 @@ VOR_BAND_KHZ = (108_000, 117_950)
 MAX_LASER_RANGE_M = 100_000.0
 
 
+_isfinite = math.isfinite
+
+
 def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+    """True if every value is finite. A sum is finite only if every term is, so one isfinite
+    decides for almost every packet; only a sum that overflowed is looked at term by term."""
+    return _isfinite(sum(values)) or all(map(_isfinite, values))
 
 
 def _within(v: float, lo: float, hi: float) -> bool:
     return lo - _EPS <= v <= hi + _EPS
+
+
+_PI_LO, _PI_HI, _TWO_PI_HI = -_PI - _EPS, _PI + _EPS, 2 * _PI + _EPS  # _within's bounds, computed once
+
+
 def _check_attitude(m: Any) -> str | None:
-    if not _finite(m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed):
+    roll, pitch, yaw = m.roll, m.pitch, m.yaw
+    if not _finite(roll, pitch, yaw, m.rollspeed, m.pitchspeed, m.yawspeed):
         return "non_finite"
-    if not (_within(m.roll, -_PI, _PI) and _within(m.pitch, -_PI, _PI)):
-        return "out_of_range"
     # Some autopilots report yaw in 0..2pi, others in -pi..pi.
-    return None if _within(m.yaw, -_PI, 2 * _PI) else "out_of_range"
+    return None if _PI_LO <= roll <= _PI_HI and _PI_LO <= pitch <= _PI_HI and _PI_LO <= yaw <= _TWO_PI_HI \
+        else "out_of_range"
 
 
 def _check_global_position(m: Any) -> str | None:
@@ -330,12 +340,17 @@ class ValidatorState:
             key += tuple(getattr(msg, f) for f in rule.stream_fields)
         clock = None
         if rule.boot_clock:
-            # without a receive time the packet's own time stands in (weaker: a forger sets it)
-            clock, reason = self._judge_clock(sysid, key, t_s, t_s if rx_t is None else rx_t)
-            if reason is not None:
-                return reason
+            clock = self.clocks.get(sysid)
+            if clock is not None and clock.base_s - self.restart_margin_s <= t_s <= clock.base_s + self.max_jump_s:
+                self.clocks.move_to_end(sysid)  # on the base: what _judge_clock would say, inline
+            else:
+                # without a receive time the packet's own time stands in (weaker: a forger sets it)
+                clock, reason = self._judge_clock(sysid, key, t_s, t_s if rx_t is None else rx_t)
+                if reason is not None:
+                    return reason
         payload = bytes(msg.get_payload() or b"")
-        prev = self.streams.get(key)
+        streams = self.streams
+        prev = streams.get(key)
         if prev is not None:
             prev_t, prev_payload = prev
             if t < prev_t:
@@ -344,10 +359,10 @@ class ValidatorState:
                 return "duplicate" if payload == prev_payload else "conflict"
             if not rule.boot_clock and (t - prev_t) * _TIME_SCALE[tfield] > self.max_jump_s:
                 return "time_jump"  # a stream with its own clock cannot be confirmed by others
-            self.streams.move_to_end(key)
-        self.streams[key] = (t, payload)
-        if len(self.streams) > self.max_streams:
-            self.streams.popitem(last=False)
+            streams.move_to_end(key)
+        streams[key] = (t, payload)
+        if len(streams) > self.max_streams:
+            streams.popitem(last=False)
             self.evicted += 1
         if clock is not None:
             clock.base_s = max(clock.base_s, t_s)
@@ -368,15 +383,17 @@ def validate(msg: Any, state: ValidatorState, rx_t: float | None = None) -> str 
 def screen(msg: Any, state: ValidatorState, source: SourcePolicy | None, rx_t: float | None = None) -> str | None:
     """validate() with the source policy between the field checks and the time checks, so a
     foreign sender's packets never touch the locked aircraft's time base."""
-    rule = RULES.get(msg.get_type())
+    kind = msg.get_type()
+    rule = RULES.get(kind)
     if rule is None:
-        if source is not None and source.provisional_or_open and msg.get_type() == "HEARTBEAT":
+        if source is not None and kind == "HEARTBEAT" and source.provisional_or_open:
             source.heartbeat(msg.get_srcSystem(), msg.type, rx_t)
         return None
-    if rule.check is not None:
+    check = rule.check
+    if check is not None:
         if _bad_length(msg):
             return "bad_length"
-        reason = rule.check(msg)
+        reason = check(msg)
         if reason is not None:
             return reason
     if source is not None and rule.aircraft and not source.admit(msg.get_srcSystem(), msg.get_srcComponent(),
