@@ -264,11 +264,12 @@ class Gateway:
         t0_log = t0_wall = None
         batch: list[tuple[float, Any]] = []
         stopped, validator, source, rejects = self._stop.is_set, self.validator, self.source, self.rejects
-        wrapper = asv_sdr.WRAPPER
+        wrapper, rate, accept, append = asv_sdr.WRAPPER, self.replay_rate, rejects.accept, batch.append
         try:
             for rec in it:
                 if stopped():
                     break
+                t = rec.t_unix_s
                 try:
                     msg = decode(rec.raw)
                 except Exception:
@@ -281,26 +282,28 @@ class Gateway:
                         rejects.reject("bad_crc_or_frame")
                         continue
                     kind = msg.get_type()
-                reason = screen(msg, validator, source, rec.t_unix_s)
+                reason = screen(msg, validator, source, t)
                 if reason:
                     rejects.reject(reason)
                 if source.released:  # the lock moved: what the new aircraft sent meanwhile
                     batch.extend(screen_released(validator, source, rejects))
                 if reason:
                     continue
-                rejects.accept(kind)
-                batch.append((rec.t_unix_s, msg))
-                if self.replay_rate:
-                    t0_log = rec.t_unix_s if t0_log is None else t0_log
+                accept(kind)
+                append((t, msg))
+                if rate:
+                    t0_log = t if t0_log is None else t0_log
                     t0_wall = time.monotonic() if t0_wall is None else t0_wall
-                    lag = (rec.t_unix_s - t0_log) / self.replay_rate - (time.monotonic() - t0_wall)
+                    lag = (t - t0_log) / rate - (time.monotonic() - t0_wall)
                     if lag > 0.02:
                         self._handle(batch)
                         batch = []
+                        append = batch.append
                         time.sleep(lag)
                 if len(batch) >= FILE_CHUNK:
                     self._handle(batch, FILE_CHUNK)
                     batch = []
+                    append = batch.append
             self._handle(batch, FILE_CHUNK)
         finally:
             self.log_stats = getattr(it, "stats", None)
@@ -393,6 +396,8 @@ class Gateway:
         return None if moved is None else moved[0]
 
     def _record_only(self, batch: list[tuple[float, Any]]) -> None:
+        if self._recorder is None and self._tlog is None and self._forward is None:
+            return
         for t, msg in batch:
             if self._recorder is not None:
                 self._recorder.write_mavlink(msg, t)

@@ -149,12 +149,16 @@ class InsBuffer:
             d.clear()
 
     def add_position(self, t: float, lat: float, lon: float, alt: float, v_n: float, v_e: float) -> None:
-        ts = self.pos_t
-        if ts and t > ts[-1] and ts[0] >= t - INS_WINDOW_S:  # the usual case: newest, nothing to cut
+        ts, pos = self.pos_t, self.pos
+        if ts and t > ts[-1]:  # the usual case, _push's first branch inline: the newest sample
             ts.append(t)
-            self.pos.append((lat, lon, v_n, v_e))
+            pos.append((lat, lon, v_n, v_e))
+            cut = t - INS_WINDOW_S
+            while ts[0] < cut:  # stops at the newest at the latest
+                ts.popleft()
+                pos.popleft()
         else:
-            self._push(ts, self.pos, t, (lat, lon, v_n, v_e))
+            self._push(ts, pos, t, (lat, lon, v_n, v_e))
         self.gps_alt = alt
 
     def add_attitude(self, t: float, roll: float, pitch: float, yaw: float) -> None:
@@ -162,14 +166,18 @@ class InsBuffer:
         if not att:
             self._push(ts, att, t, (roll, pitch, yaw))
             return
-        newest = t > ts[-1]  # unwrap against the neighbour in time (a late sample goes in the middle)
-        near = att[-1] if newest else att[min(bisect.bisect_left(ts, t), len(att) - 1)]
-        yaw = near[2] + math.remainder(yaw - near[2], TWO_PI)
-        if newest and ts[0] >= t - INS_WINDOW_S:  # the usual case: appended, nothing to cut
+        if t > ts[-1]:  # the usual case, as add_position's: unwrapped against the newest
+            last = att[-1][2]
             ts.append(t)
-            att.append((roll, pitch, yaw))
-        else:
-            self._push(ts, att, t, (roll, pitch, yaw))
+            att.append((roll, pitch, last + math.remainder(yaw - last, TWO_PI)))
+            cut = t - INS_WINDOW_S
+            while ts[0] < cut:
+                ts.popleft()
+                att.popleft()
+            return
+        # a late sample goes in the middle: unwrapped against its neighbour in time
+        near = att[min(bisect.bisect_left(ts, t), len(att) - 1)]
+        self._push(ts, att, t, (roll, pitch, near[2] + math.remainder(yaw - near[2], TWO_PI)))
 
     def add_baro(self, t: float, alt: float) -> None:
         self._push(self.baro_t, self.baro, t, alt)
