@@ -30,9 +30,10 @@ def fly_into(gw: Gateway, port: int, *sim_args: str, timeout: float = 300.0) -> 
     try:
         sim.wait(timeout=timeout)
         # the client gone means the gateway has read to the end of the stream: a busy machine can
-        # leave it unscheduled for longer than any quiet interval, so do not judge by quiet alone
+        # leave it unscheduled for longer than any quiet interval, so do not judge by quiet alone;
+        # nor by "not connected" alone: a gateway thread starved until now has not accepted yet
         end = time.monotonic() + timeout
-        while gw.snapshot().link.connected:
+        while (st := gw.snapshot().link) is None or not st.packets_received or st.connected:
             assert time.monotonic() < end, "the gateway never read the end of the stream"
             time.sleep(0.05)
         gw.wait_idle(0.3)
