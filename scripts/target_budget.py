@@ -90,6 +90,11 @@ def main(argv: list[str] | None = None) -> int:
     smoothed = beyond.run_case(next(c for c in beyond.cases(config.load()) if c.key == "target_3km_east"))
     say("variants")
     variants = [{"title": t, "set": kw, **bb.sigma_cal(s.replace(**kw), design)} for t, kw in VARIANTS]
+    tg = s.targets[0]
+    raised = config.from_dict({"targets": [{"name": tg.name, "north_m": tg.north_m, "east_m": tg.east_m,
+                                            "up_m": s.orbit.altitude_m}]}, base=s)
+    variants.append({"title": "diagnostic only: reflector at the aircraft's height (the issue puts it at ground "
+                              "level)", "set": {"targets[1].up_m": s.orbit.altitude_m}, **bb.sigma_cal(raised, design)})
     say("what it would take")
     needs = {}
     for which in ("at", "last_mean"):
@@ -254,7 +259,9 @@ def markdown(n: dict, args) -> str:
         "",
         "All three observables are fused for the reflector's shots, as for the VOR's (one measurement model, "
         "`TargetSight`, per target). The elevation carries almost nothing here: removing it moves σ_cal in the "
-        "fourth decimal. The resolver azimuth-bias state of §6 can only add an unknown, and costs "
+        "fourth decimal, and raising the reflector to the aircraft's height moves it by "
+        f"{variants_delta(n, 11):+.4f}°: the ground-level geometry does not matter. The resolver azimuth-bias "
+        "state of §6 can only add an unknown, and costs "
         f"{variants_delta(n, 1):+.4f}° (constant) or {variants_delta(n, 2):+.4f}° (Markov). "
         f"Without Earth rate σ_cal moves by {variants_delta(n, 5):+.4f}°: with two surveyed points the heading "
         "comes from the geometry, not from gyrocompassing. The reflector alone is the paper's case about "
