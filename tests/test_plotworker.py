@@ -38,6 +38,10 @@ def fail(path: Path) -> None:
     raise RuntimeError("no data to draw\nsecond line")
 
 
+def write_pid(path: Path) -> None:
+    path.write_text(str(os.getpid()))
+
+
 def worker_pid() -> int:
     assert plotworker._worker is not None
     return plotworker._worker.process.pid
@@ -147,3 +151,31 @@ def test_no_plotting_process_outlives_a_signalled_command(tmp_path, sig):
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
+
+
+@pytest.mark.skipif(not plotworker.can_fork(), reason="no safe fork here")
+def test_figures_queued_together_are_drawn_in_forked_children_too(tmp_path, monkeypatch):
+    """Jobs that wait while the worker still imports go to children forked from it (as many
+    as there are cores, less the worker): every PNG is whole, and failures come in job order."""
+    monkeypatch.setattr(plotworker, "_cores", lambda: 3)  # inherited by the fork: two children
+    assert plotworker.start()
+    paths = [tmp_path / f"{k}.png" for k in range(5)]
+    for k, path in enumerate(paths):
+        if k in (1, 3):
+            plotworker.draw(fail, path=path)
+        else:
+            plotworker.draw(covariance.plot_covariance, columns(), path=path)
+    with pytest.raises(plotworker.PlotError) as err:
+        plotworker.finish()
+    assert str(err.value) == f"cannot write the plot {paths[1]}: no data to draw (and 1 more)"
+    for k in (0, 2, 4):
+        with Image.open(paths[k]) as im:
+            assert im.size == (990, 1100)
+            im.load()
+    assert not any(paths[k].exists() for k in (1, 3))
+    assert plotworker.start()
+    pids = [tmp_path / f"pid{k}" for k in range(4)]
+    for path in pids:
+        plotworker.draw(write_pid, path=path)
+    plotworker.finish()
+    assert len({p.read_text() for p in pids}) >= 2, "every job was drawn by one process"

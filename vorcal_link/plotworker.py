@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import importlib
 import multiprocessing
+import os
 import pickle
 import signal
 import sys
@@ -77,7 +78,7 @@ def _serve(jobs, parent_end, preload: tuple[str, ...]) -> None:
             importlib.import_module(name)
         except Exception:  # noqa: BLE001, S112 - a job that needs it fails and says so
             continue
-    failures: list[str] = []
+    drawers = _Drawers(_cores())
     while True:
         try:
             message = jobs.recv_bytes()
@@ -86,16 +87,85 @@ def _serve(jobs, parent_end, preload: tuple[str, ...]) -> None:
         try:
             job = pickle.loads(message)
         except Exception as exc:  # noqa: BLE001 - e.g. a plot function that cannot be imported here
-            failures.append(f"the plotting process cannot take a plot: {exc}")
+            drawers.failed(f"the plotting process cannot take a plot: {exc}")
             continue
         if job is None:
-            jobs.send(failures)
+            jobs.send(drawers.finish())
             return
-        fn, args, path = job
-        try:
-            run_draw(fn, args, path)
-        except PlotError as exc:
-            failures.append(str(exc))
+        drawers.draw(*job, more_waiting=jobs.poll(0))
+
+
+def _cores() -> int:
+    """The CPUs this process may run on."""
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+class _Drawers:
+    """Draws in the worker, and in children forked from it (matplotlib already imported, and
+    the worker runs no thread) while more jobs wait: a command's figures handed over at its end
+    (three profiles, the paper's seven) then share the cores. A lone figure, as a Monte Carlo's,
+    is drawn in the worker itself: a forked child pays 15-30 % more CPU for its copied pages and
+    cold caches. A child reports a failure as one line through its pipe; failures are listed
+    in the order the jobs came."""
+
+    def __init__(self, cores: int):
+        self.children = max(cores - 1, 0)  # the worker itself draws too
+        self.running: dict[int, tuple[int, int, Path]] = {}  # pid -> (job number, its pipe, its file)
+        self.failures: list[tuple[int, str]] = []
+        self.jobs = 0
+
+    def failed(self, text: str) -> None:
+        self.failures.append((self.jobs, text))
+        self.jobs += 1
+
+    def draw(self, fn: Draw, args: tuple, path: Path, more_waiting: bool) -> None:
+        """Draw ``fn(*args, path)``: in a child if more jobs wait and a core is free for it, else here."""
+        self._reap(os.WNOHANG)
+        number, self.jobs = self.jobs, self.jobs + 1
+        if not (more_waiting and len(self.running) < self.children):
+            try:
+                run_draw(fn, args, path)
+            except PlotError as exc:
+                self.failures.append((number, str(exc)))
+            return
+        read_end, write_end = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: draw, say how it went, leave without any clean-up of the worker's
+            code = 0
+            try:
+                os.close(read_end)
+                _die_with_parent()
+                run_draw(fn, args, path)
+            except PlotError as exc:
+                os.write(write_end, str(exc).encode()[:4000])
+            except BaseException:  # noqa: BLE001 - anything else still leaves by _exit
+                code = 1
+            finally:
+                os._exit(code)
+        os.close(write_end)
+        self.running[pid] = (number, read_end, path)
+
+    def _reap(self, flags: int) -> None:
+        """Collect the children that ended (``flags`` 0: wait for every one)."""
+        for pid in list(self.running):
+            done, status = os.waitpid(pid, flags)
+            if not done:
+                continue
+            number, read_end, path = self.running.pop(pid)
+            with os.fdopen(read_end, "rb") as pipe:
+                text = pipe.read().decode(errors="replace")
+            code = os.waitstatus_to_exitcode(status)
+            if text or code:
+                self.failures.append((number, text or f"cannot write the plot {path}: its drawing process "
+                                                      f"ended (exit code {code})"))
+
+    def finish(self) -> list[str]:
+        """Wait for every child; the failures, one line each."""
+        self._reap(0)
+        return [text for _, text in sorted(self.failures)]
 
 
 class PlotWorker:

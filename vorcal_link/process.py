@@ -78,13 +78,14 @@ def write_report(pipeline: Pipeline, out: Path, smoothed: bool = True, extra: di
     out.mkdir(parents=True, exist_ok=True)
     doc = {**summarise(pipeline, smoothed), **(extra or {})}
     report.write_json(out / "report.json", doc)
+    for name, f in doc["filters"].items():  # the plots first: they take longest, and together
+        shown = {k: f[k] for k in ("profile", "profile_smoothed") if k in f}  # they share the cores
+        plotworker.draw(plot_profile, name, shown, pipeline.s.calibration.alignment_tol_deg,
+                        path=out / f"profile_{name}.png")
     for name, f in doc["filters"].items():
         report.write_csv(out / f"profile_{name}.csv", f["profile"])
         if "profile_smoothed" in f:
             report.write_csv(out / f"profile_{name}_smoothed.csv", f["profile_smoothed"])
-        shown = {k: f[k] for k in ("profile", "profile_smoothed") if k in f}
-        plotworker.draw(plot_profile, name, shown, pipeline.s.calibration.alignment_tol_deg,
-                        path=out / f"profile_{name}.png")
     path = out / "summary.md"
     path.write_text(markdown(doc))
     return path
@@ -208,5 +209,7 @@ def plot_profile(name: str, f: dict, tol: float, path: Path) -> None:
            title=f"VOR error profile, {filter_label(name)} filter")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
+    # fixed margins, those tight_layout finds for this figure (with room for wider tick labels):
+    # tight_layout measures every text first, a third of the figure's cost
+    fig.subplots_adjust(left=0.095, right=0.983, top=0.92, bottom=0.13)
     fig.savefig(path, dpi=110)
