@@ -287,7 +287,7 @@ class ValidatorState:
     confirm_streams: int = 2
     max_streams: int = 1024
     max_senders: int = 64
-    streams: OrderedDict[tuple, tuple[int, bytes]] = field(default_factory=OrderedDict)
+    streams: OrderedDict[tuple, list] = field(default_factory=OrderedDict)  # key -> [last time, its payload]
     clocks: OrderedDict[int, _Clock] = field(default_factory=OrderedDict)
     restarts: int = 0  # bases moved back (rebooted senders)
     jumps: int = 0  # bases moved forward past max_jump_s
@@ -350,22 +350,25 @@ class ValidatorState:
                     return reason
         payload = bytes(msg.get_payload() or b"")
         streams = self.streams
-        prev = streams.get(key)
-        if prev is not None:
-            prev_t, prev_payload = prev
+        last = streams.get(key)
+        if last is None:
+            streams[key] = [t, payload]
+            if len(streams) > self.max_streams:
+                streams.popitem(last=False)
+                self.evicted += 1
+        else:
+            prev_t = last[0]
             if t < prev_t:
                 return "time_backwards"
             if t == prev_t:
-                return "duplicate" if payload == prev_payload else "conflict"
+                return "duplicate" if payload == last[1] else "conflict"
             if not rule.boot_clock and (t - prev_t) * _TIME_SCALE[tfield] > self.max_jump_s:
                 return "time_jump"  # a stream with its own clock cannot be confirmed by others
             streams.move_to_end(key)
-        streams[key] = (t, payload)
-        if len(streams) > self.max_streams:
-            streams.popitem(last=False)
-            self.evicted += 1
+            last[0], last[1] = t, payload  # in place: no new entry per packet
         if clock is not None:
-            clock.base_s = max(clock.base_s, t_s)
+            if t_s > clock.base_s:
+                clock.base_s = t_s
             clock.candidate = None  # the old base is alive: what was off it was no new clock
         return None
 
