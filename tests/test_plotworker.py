@@ -38,6 +38,33 @@ def fail(path: Path) -> None:
     raise RuntimeError("no data to draw\nsecond line")
 
 
+def slow(path: Path) -> None:
+    time.sleep(120)
+
+
+def children_of(pid: int) -> list[int]:
+    """Live processes whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            fields = stat[stat.rindex(")") + 2:].split()
+            if fields[0] != "Z" and int(fields[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2:].split()[0] not in ("Z", "X")
+
+
 def write_pid(path: Path) -> None:
     path.write_text(str(os.getpid()))
 
@@ -179,3 +206,16 @@ def test_figures_queued_together_are_drawn_in_forked_children_too(tmp_path, monk
         plotworker.draw(write_pid, path=path)
     plotworker.finish()
     assert len({p.read_text() for p in pids}) >= 2, "every job was drawn by one process"
+
+
+@pytest.mark.skipif(not plotworker.can_fork(), reason="no safe fork here")
+def test_stopping_the_worker_ends_its_drawing_children(tmp_path, monkeypatch):
+    monkeypatch.setattr(plotworker, "_cores", lambda: 3)
+    assert plotworker.start()
+    pid = worker_pid()
+    for k in range(3):
+        plotworker.draw(slow, path=tmp_path / f"{k}.png")
+    assert wait_for(lambda: len(children_of(pid)) >= 2, 120), "no drawing child was forked"
+    kids = children_of(pid)
+    plotworker.stop()  # as after a failure or Ctrl-C: the worker is terminated, its children follow
+    assert wait_for(lambda: not any(alive(k) for k in kids), 60), "a drawing child outlived the worker"

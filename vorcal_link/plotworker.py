@@ -132,12 +132,15 @@ class _Drawers:
                 self.failures.append((number, str(exc)))
             return
         read_end, write_end = os.pipe()
+        worker = os.getpid()
         pid = os.fork()
         if pid == 0:  # the child: draw, say how it went, leave without any clean-up of the worker's
             code = 0
             try:
                 os.close(read_end)
                 _die_with_parent()
+                if os.getppid() != worker:  # the worker ended before the line above took effect
+                    raise SystemExit
                 run_draw(fn, args, path)
             except PlotError as exc:
                 os.write(write_end, str(exc).encode()[:4000])
