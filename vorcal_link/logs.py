@@ -459,11 +459,12 @@ def _tlog_runs(
     msgids: Collection[int] | None,
     fast: bool = True,
 ) -> Generator[Iterator[TlogRecord], None, None]:
-    """A tlog's records as a sequence of runs, for ``itertools.chain.from_iterable``: lists of
-    clean records from the block scanner, and the reference scanner's own generator wherever
-    anything is less than clean (damage, a truncated tail), started at the first such record
-    with the same state, so the records and stats are the same either way. ``fast=False``
-    runs the reference scanner over the whole file.
+    """A tlog's records as a sequence of runs, for ``itertools.chain.from_iterable``: a block's
+    clean records from the block scanner (an iterator that makes each as it is read), and the
+    reference scanner's own generator wherever anything is less than clean (damage, a
+    truncated tail), started at the first such record with the same state, so the records
+    and stats are the same either way. ``fast=False`` runs the reference scanner over the
+    whole file.
 
     Chaining the runs keeps a generator frame out of the path of every record; ``stats``
     frames and records are added at the end, or when an error or an early close ends the
