@@ -13,6 +13,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import gc  # noqa: E402
 import importlib  # noqa: E402
 import sys  # noqa: E402
 
@@ -101,6 +102,8 @@ def start_plots(command: str | None, argv: list[str]) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command in ``argv`` (default: this process's arguments, as the program)."""
+    as_program = argv is None
     argv = sys.argv[1:] if argv is None else argv
     command = command_in(argv)
     plots = False
@@ -134,6 +137,11 @@ def main(argv: list[str] | None = None) -> int:
         plotworker = sys.modules.get("vorcal_link.plotworker")
         if plotworker is not None:  # (an interrupt may come while it starts: stop what did start)
             plotworker.stop()
+        if as_program:
+            # The process ends next: freezing the heap spares the interpreter's teardown the
+            # garbage collections over every object numpy, scipy and the dialect made (0.1 s of a
+            # 1 s command). Every file is closed by now; only cycles would skip their finalisers.
+            gc.freeze()
 
 
 if __name__ == "__main__":
