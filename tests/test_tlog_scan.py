@@ -240,3 +240,29 @@ def test_crc_of_many_frames_matches_pymavlink() -> None:
         for row, e, c in zip(rows, extra, got, strict=True):
             ref = x25crc_slow(bytes(row) + bytes([int(e)])).crc
             assert int(c) == ref == mavlink_crc(bytes(row), int(e)), m
+
+
+def test_clean_logs_take_the_block_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The equality tests would pass if everything went to the reference scanner: count what
+    it frames. A clean log: nothing (block edges included); a damaged one: the damage."""
+    framed: list[int] = []
+    reference = logs._scan_scalar
+
+    def counting(*args: Any) -> Any:
+        for rec in reference(*args):
+            framed.append(rec.offset)
+            yield rec
+
+    monkeypatch.setattr(logs, "_scan_scalar", counting)
+    monkeypatch.setattr(logs, "_BLOCK_BYTES", 1024)
+    p = tmp_path / "clean.tlog"
+    data = _write(p, _messages(400, 8))
+    for salvage in (False, True):
+        recs = list(iter_tlog(p, salvage=salvage, crc_extra=CRC_ALL))
+        assert len(recs) == 400 and framed == []
+    hit = next(r for r in recs[200:] if r.msgid == ATT)
+    bad = bytearray(data)
+    bad[hit.offset + 8 + 12] ^= 0xFF  # a payload byte: only its CRC shows it
+    p.write_bytes(bad)
+    assert len(list(iter_tlog(p, salvage=True, crc_extra=CRC_ALL))) == 399
+    assert framed and min(framed) > hit.offset and len(framed) < 100  # near it, then back
