@@ -218,10 +218,9 @@ def markdown(n: dict, args) -> str:
                                "rms over the last circuit (°)"], group_rows),
         "",
         f"The laser and resolver noise is {noise:.4f}° of the {total['at']:.4f}°: the range noise "
-        f"{100 * rng_share:.0f} % of the variance (VOR and reflector shots about alike), the azimuth noise "
-        f"{100 * az_share:.0f} %; elevation and the baro hardly count. The instruments (accelerometer scale "
-        "factor and bias, gyro drift) make most of the rest: between shots the INS carries the heading the "
-        "two lines of sight fix, and its errors grow there.",
+        f"{100 * rng_share:.0f} % of the variance (on the VOR's and the reflector's shots both), the azimuth "
+        f"noise {100 * az_share:.0f} %; elevation and the baro hardly count. The INS instruments (accelerometer "
+        "scale factor and bias, gyro drift) make most of the rest.",
         "",
         "## Survey errors",
         "",
