@@ -107,13 +107,14 @@ def run_mavutil_framing(path: Path) -> int:
     return n
 
 
-def best_of(fn: Callable[[], int], repeat: int = 3) -> tuple[float, int]:
+def best_of(fn: Callable[[], int], repeat: int = 3,
+            clock: Callable[[], float] = time.perf_counter) -> tuple[float, int]:
     best = float("inf")
     n = 0
     for _ in range(repeat):
-        t = time.perf_counter()
+        t = clock()
         n = fn()
-        best = min(best, time.perf_counter() - t)
+        best = min(best, clock() - t)
     return best, n
 
 
@@ -136,16 +137,18 @@ def main() -> None:
             rates[name[:2].strip()] = n / secs
             print(f"{name:38s} {n / secs:>10,.0f} msg/s  ({got} yielded, {secs:.3f} s)")
         print(f"ratio b/a = {rates['b'] / rates['a']:.1f}, b/a2 = {rates['b'] / rates['a2']:.1f}")
-        print("framing, CRC checked on every id (microseconds per record, best of 5):")
+        # CPU time beside wall time: on a shared machine it is far less disturbed by others.
+        print("framing, CRC checked on every id (microseconds per record, best of 5, wall / CPU):")
         us = {}
         for name, fn in [("block scanner (iter_tlog)", lambda: run_framing(path, True)),
                          ("reference scanner", lambda: run_framing(path, False)),
                          ("mavutil recv_msg", lambda: run_mavutil_framing(path))]:
-            secs, got = best_of(fn, 5)
-            us[name] = secs / n * 1e6
-            print(f"  {name:36s} {us[name]:7.3f} us/record  ({got} records)")
+            wall, got = best_of(fn, 5)
+            cpu, _ = best_of(fn, 5, time.process_time)
+            us[name] = cpu / n * 1e6
+            print(f"  {name:36s} {wall / n * 1e6:7.3f} / {us[name]:7.3f} us/record  ({got} records)")
         block = us["block scanner (iter_tlog)"]
-        print(f"ratio block/reference = {us['reference scanner'] / block:.1f}, "
+        print(f"CPU ratio block/reference = {us['reference scanner'] / block:.1f}, "
               f"block/mavutil = {us['mavutil recv_msg'] / block:.1f}")
 
 
