@@ -213,7 +213,7 @@ def mavlink_crc_many(data: Any, crc_extra: Any) -> Any:
 
     r, a = _x25_tables()
     n, m = data.shape
-    # Row j of the message has m - j bytes after it (the CRC_EXTRA byte included).
+    # Byte j of a row has m - j bytes after it (the CRC_EXTRA byte included): table row m - j.
     idx = data + np.arange(m * 256, 0, -256, dtype=np.intp)
     crc = np.bitwise_xor.reduce(r.take(idx), axis=1) if m else np.zeros(n, np.uint16)
     return crc ^ r.take(crc_extra) ^ a[m + 1]
