@@ -211,7 +211,8 @@ def test_light_decode_equals_pymavlink_on_every_message(which, request):
         assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq(), a.get_signed(), a.get_crc()) == \
                (b.get_srcSystem(), b.get_srcComponent(), b.get_seq(), b.get_signed(), b.get_crc())
         assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf()) and bytes(a.get_payload()) == bytes(b.get_payload())
-        assert a.to_dict().keys() == b.to_dict().keys()
+        da, db = a.to_dict(), b.to_dict()
+        assert da.keys() == db.keys() and all(_same(da[k], db[k]) for k in db), rec.offset
         if isinstance(a, LightMessage):
             size, n = type(a).unpacker.size, rec.raw[1]
             seen["light"] += 1
