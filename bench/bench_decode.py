@@ -7,6 +7,7 @@ HEARTBEAT and SYS_STATUS 1 Hz) and times:
   a2) the same with ``recv_match(type=[...])`` (pymavlink's own mmap index)
   b)  ``iter_tlog`` framing, decoding only ATTITUDE and GLOBAL_POSITION_INT with ``mav.decode``
   b2) as b, with our CRC check on those two ids as well
+  b3) as b2, decoded into light messages (``vorcal_link.decode``, what ``vorcal process`` does)
   c)  ``iter_tlog`` framing alone
   f)  framing with CRC checks on every id, as ``vorcal process`` asks for, three ways: the block
       scanner (``iter_tlog``), the reference scanner it hands damage to (one record at a time),
@@ -33,6 +34,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavcommon  # noqa: E402
 
 from vorcal_link import logs  # noqa: E402
+from vorcal_link.decode import make_decoder  # noqa: E402
 from vorcal_link.logs import LogStats, TlogWriter, crc_extra_map, iter_tlog  # noqa: E402
 
 WANTED = ("ATTITUDE", "GLOBAL_POSITION_INT")
@@ -71,13 +73,16 @@ def run_mavutil(path: Path, types: list[str] | None = None) -> int:
     return n
 
 
-def run_iter_tlog(path: Path, crc: bool = False, decode: bool = True) -> int:
+def run_iter_tlog(path: Path, crc: bool = False, decode: bool = True, light: bool = False) -> int:
     mav = mavcommon.MAVLink(None)
     ids = {mavcommon.MAVLINK_MSG_ID_ATTITUDE, mavcommon.MAVLINK_MSG_ID_GLOBAL_POSITION_INT}
     crc_extra = crc_extra_map(mavcommon, ids) if crc else None
+    fast = make_decoder(mavcommon, ids)
     n = 0
     for rec in iter_tlog(path, msgids=ids, crc_extra=crc_extra):
-        if decode:
+        if light:
+            fast(rec.raw)
+        elif decode:
             mav.decode(bytearray(rec.raw))
         n += 1
     return n
@@ -128,6 +133,7 @@ def main() -> None:
             ("a2 mavutil recv_match(type=...)", lambda: run_mavutil(path, list(WANTED))),
             ("b  iter_tlog + decode wanted", lambda: run_iter_tlog(path)),
             ("b2 iter_tlog + CRC + decode wanted", lambda: run_iter_tlog(path, crc=True)),
+            ("b3 as b2, light decode (vorcal process)", lambda: run_iter_tlog(path, crc=True, light=True)),
             ("c  iter_tlog framing only", lambda: run_iter_tlog(path, decode=False)),
         ]
         rates: dict[str, float] = {}
@@ -136,7 +142,8 @@ def main() -> None:
             secs, got = best_of(fn)
             rates[name[:2].strip()] = n / secs
             print(f"{name:38s} {n / secs:>10,.0f} msg/s  ({got} yielded, {secs:.3f} s)")
-        print(f"ratio b/a = {rates['b'] / rates['a']:.1f}, b/a2 = {rates['b'] / rates['a2']:.1f}")
+        print(f"ratio b/a = {rates['b'] / rates['a']:.1f}, b/a2 = {rates['b'] / rates['a2']:.1f}, "
+              f"b3/a = {rates['b3'] / rates['a']:.1f}, b3/b2 = {rates['b3'] / rates['b2']:.1f}")
         # CPU time beside wall time: on a shared machine it is far less disturbed by others.
         print("framing, CRC checked on every id (microseconds per record, best of 5, wall / CPU):")
         us = {}
