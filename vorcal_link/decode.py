@@ -29,8 +29,9 @@ class LightMessage(tuple):
 
     Subclassed once per message id by :func:`light_class`, which sets the class attributes
     pymavlink's message class has (``fieldnames``, ``unpacker``...) and ``_pymavlink_decoder``.
-    The packet stands for pymavlink's ``_msgbuf``; its ``_payload`` (bytes 6 to the CRC, as
-    pymavlink slices it) and ``_header`` are read off it when asked for.
+    The packet stands for pymavlink's ``_msgbuf``; the payload (bytes 6 to the CRC, as pymavlink
+    slices it) and the header are read off it when asked for. Two compare as tuples: equal when
+    their fields and packets are.
     """
 
     __slots__ = ()
