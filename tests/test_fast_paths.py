@@ -36,10 +36,19 @@ from vorcal_link.filters import process_model
 from vorcal_link.gateway import Gateway
 from vorcal_link.pipeline import Pipeline
 
-_spec = importlib.util.spec_from_file_location("vorcal_bench_fuzz", Path(__file__).parents[1] / "bench" / "fuzz.py")
-fuzz = importlib.util.module_from_spec(_spec)
-sys.modules.setdefault(_spec.name, fuzz)
-_spec.loader.exec_module(fuzz)
+
+def _bench_fuzz():
+    """bench/fuzz.py's mutations (test_fuzz.py loads the same module under the same name)."""
+    name = "vorcal_bench_fuzz"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).parents[1] / "bench" / "fuzz.py")
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        spec.loader.exec_module(mod)
+    return sys.modules[name]
+
+
+fuzz = _bench_fuzz()
 
 SORTIE_S = 420  # three laser updates after the first fix: enough for a smoother to move the profile
 
