@@ -251,3 +251,53 @@ def test_process_reports_the_same_with_pymavlink_decoding(which, request, tmp_pa
     else:  # the mutations reached every layer of validation
         assert {"bad_length", "non_finite", "out_of_range", "other_source", "duplicate"} <= rejects.keys(), rejects
     assert all(f["bins_filled"] > 10 for f in light["filters"].values())
+
+
+# ---------------------------------------------------------------------------------------------
+# the batching of a feed never changes the result
+# ---------------------------------------------------------------------------------------------
+
+SPOOF = {"gnss.enabled": True, "faults.gnss_spoof_m": 200.0, "faults.gnss_spoof_start_s": 60.0,
+         "faults.gnss_spoof_ramp_s": 200.0}
+
+
+def test_gnss_fixes_are_processed_alike_however_the_messages_are_batched(tmp_path):
+    """A live link hands the pipeline whatever has arrived; a log, thousands of messages at a
+    time. A GNSS fix stamped at a filter step or a shot must meet the same filter state either
+    way (here: one message at a time against whole chunks), so the spoof check sees the same
+    numbers and decides at the same fix."""
+    from vorcal_link import integrity, model
+    from vorcal_link.filters import DESIGNS, FilterDesign
+
+    s = config.load(overrides=SPOOF)
+    log = tmp_path / "gnss.tlog"
+    sets = [a for k, v in SPOOF.items() for a in ("--set", f"{k}={str(v).lower()}")]
+    assert cli.main(["sim", "--out", str(log), "--rate", "max", "--duration", "400", *sets]) == 0
+    designs = [DESIGNS["20"], FilterDesign("20g", model.STATES, uses=("laser", "gnss"))]
+    checks: dict[str, list] = {}
+    check = integrity.GnssIntegrity.check
+
+    runs = {}
+    for kind in ("chunks", "one by one"):
+        seen = checks.setdefault(kind, [])
+
+        def recording(self, fix, x, P, *a, _seen=seen):
+            out = check(self, fix, x, P, *a)
+            _seen.append((fix.t, self.info.last_d2))
+            return out
+
+        gw = Gateway(s, str(log), designs=designs, keep_history=True)
+        if kind == "one by one":
+            gw.pipeline = ReferencePipeline(s, designs=designs, keep_history=True)
+        integrity.GnssIntegrity.check = recording
+        try:
+            gw.run()
+        finally:
+            integrity.GnssIntegrity.check = check
+        runs[kind] = gw.pipeline
+    a, b = runs["chunks"], runs["one by one"]
+    assert len(checks["chunks"]) > 300 and checks["chunks"] == checks["one by one"]
+    assert a.integrity.info.detected_t is not None and a.integrity.info.detected_t == b.integrity.info.detected_t
+    for name in ("20", "20g"):
+        np.testing.assert_array_equal(a.tracks[name].filt.x, b.tracks[name].filt.x)
+        np.testing.assert_array_equal(a.tracks[name].filt.P, b.tracks[name].filt.P)

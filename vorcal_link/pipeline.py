@@ -560,7 +560,12 @@ class Pipeline:
                 break
             if t_meas is None and self.pending and t_next >= min(self.pending) / 1e6:
                 break  # a shot waits for its pair: nothing after it goes first, however they arrive
-            if t_gnss == t_next and t_gnss <= until:
+            if t_gnss == t_next and t_gnss < t_step and not (t_meas and t_meas[0] == t_next):
+                # a fix after the step and the shot of its instant, and only once the INS has passed
+                # it: whatever else is stamped then has arrived, so a live link's batches, however
+                # cut, meet the fix with the same filter state as a log's
+                if t_gnss >= until:
+                    break
                 self._process_gnss(self.gnss_queue.popleft())
             elif t_meas and t_meas[0] == t_next:  # a shot first: a VOR sample at its instant sees it
                 del self.pending[t_meas[2]]
