@@ -29,17 +29,21 @@ def fly_into(gw: Gateway, port: int, *sim_args: str, timeout: float = 300.0) -> 
                             "--rate", "max", *sim_args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         sim.wait(timeout=timeout)
-        # the client gone means the gateway has read to the end of the stream: a busy machine can
-        # leave it unscheduled for longer than any quiet interval, so do not judge by quiet alone;
-        # nor by "not connected" alone: a gateway thread starved until now has not accepted yet
+        # Done when the client is gone (the gateway has read to the end of the stream; not before
+        # it has received anything: a gateway thread starved until now has not accepted yet) and
+        # the pipeline has taken every message the link accepted. A busy machine can leave the
+        # gateway unscheduled for longer than any quiet interval, so quiet alone proves nothing.
         end = time.monotonic() + timeout
-        while (st := gw.snapshot().link) is None or not st.packets_received or st.connected:
-            assert time.monotonic() < end, "the gateway never read the end of the stream"
+        while not _drained(snap := gw.snapshot()):
+            assert time.monotonic() < end, "the gateway never processed the end of the stream"
             time.sleep(0.05)
-        gw.wait_idle(0.3)
-        snap = gw.snapshot()
     finally:
         sim.kill()
         gw.stop()
     assert sim.returncode == 0, sim.stderr.read().decode()
     return snap
+
+
+def _drained(snap: Snapshot) -> bool:
+    st = snap.link
+    return st is not None and st.packets_received > 0 and not st.connected and snap.messages >= st.accepted
