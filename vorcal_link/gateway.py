@@ -146,6 +146,11 @@ class Gateway:
     # ------------------------------------------------------------------ control
 
     def start(self) -> threading.Thread:
+        if not self.spec.is_file:
+            # before the socket opens: done while messages queue on it, this would delay the first
+            # shot behind the backlog it let build up
+            warm_up(self.pipeline)
+            _freeze_startup()
         if not self.spec.is_file and self._conn is None:
             # opened here, in the caller's thread: a taken port or a bad device is the caller's
             # one-line error, not a message the reader thread leaves behind
@@ -226,8 +231,6 @@ class Gateway:
 
     def _run_socket(self) -> None:
         conn, self._conn = self._conn or link.open_mavlink(self.url, signing=self.signing), None
-        warm_up(self.pipeline)  # while the socket buffers what arrives meanwhile
-        _freeze_startup()
         self._receiver = link.MavlinkReceiver(conn, source=self.source)
         self.validator = self._receiver.validator
         next_link_record = 0.0
@@ -540,14 +543,18 @@ def _freeze_startup() -> None:
 
 
 def warm_up(pipeline: Pipeline) -> None:
-    """Three throwaway laser shots (a fix, its confirmation, an update) through a copy of each
-    filter, and the integrity window's statistic: the first real shot then finds numpy's and
-    our code paths warm and the gates' chi-square quantiles cached, instead of paying for them
-    while the aircraft waits for its first profile point. The pipeline itself is untouched."""
+    """One throwaway discretisation, and three throwaway laser shots (a fix, its confirmation,
+    an update) through a copy of each filter with the integrity window's statistic: the first
+    real shot then finds scipy.linalg imported, numpy's and our code paths warm and the gates'
+    chi-square quantiles cached, instead of paying for them while the aircraft waits for its
+    first profile point. The pipeline itself is untouched."""
     import copy
 
+    from . import model
     from .measurements import expected_measurement
 
+    n = model.N
+    model.discretize(np.zeros((n, n)), np.zeros((n, n)), 1.0)  # it imports scipy.linalg: 0.3 s
     for tr in pipeline.tracks.values():
         f = copy.deepcopy(tr.filt)
         st = f.station
