@@ -46,4 +46,4 @@ def fly_into(gw: Gateway, port: int, *sim_args: str, timeout: float = 300.0) -> 
 
 def _drained(snap: Snapshot) -> bool:
     st = snap.link
-    return st is not None and st.packets_received > 0 and not st.connected and snap.messages >= st.accepted
+    return st is not None and st.packets_received > 0 and not st.connected and not snap.backlog

@@ -86,6 +86,7 @@ class Snapshot:
     gnss: dict | None = None  # GNSS state (integrity.GnssState.as_dict), None if no GNSS seen
     laser_target: str | None = None  # what the last laser shot was on
     vor_source: str | None = None  # which VOR receiver the profile comes from
+    backlog: int = 0  # messages the link has delivered that the pipeline has not yet processed (or dropped)
 
 
 class Gateway:
@@ -120,6 +121,8 @@ class Gateway:
         self._forward_url = forward
         self._notices: deque[dict] = deque(maxlen=200)
         self._held: list[tuple[float, Any]] = []  # read while paused, processed on resume
+        self._taken = 0  # messages handed to _handle
+        self._settled = 0  # of those, processed or dropped (the rest are held)
         self._rx_lock = threading.Lock()  # the receiver's counters are read from other threads
         self._track: deque[tuple[float, float]] = deque(maxlen=2000)
         self.done = False
@@ -317,6 +320,7 @@ class Gateway:
 
         The lock is taken per chunk of messages, so a display's snapshot never waits long.
         """
+        self._taken += len(batch)
         self._record_only(batch)
         moved_from = self._perimeter_notices()
         self._held.extend(batch)
@@ -332,6 +336,7 @@ class Gateway:
             with self._lock:
                 for ev in self.pipeline.feed_many([msg for _, msg in held[i:i + chunk]]):
                     self._publish(ev)
+        self._settled = self._taken - len(self._held)
 
     def _replay_notice(self) -> None:
         rx = self._receiver
@@ -487,17 +492,30 @@ class Gateway:
         a gateway started before the aircraft waits for it)."""
         return 0.0 if self._last_rx is None else time.monotonic() - self._last_rx
 
-    def wait_idle(self, interval: float = 0.25, polls: int = 3) -> None:
-        """Block until ``polls`` snapshots in a row, ``interval`` apart, show no new message:
-        the source has stopped and everything it sent has been processed."""
-        last, quiet = -1, 0
-        while quiet < polls:
+    def wait_idle(self, interval: float = 0.25, polls: int = 3, timeout: float = 300.0) -> None:
+        """Block until ``polls`` snapshots in a row, ``interval`` apart, show no new packet and
+        no backlog: the source has stopped and everything it sent has been processed (a quiet
+        count alone is not proof: a busy machine can leave the reader unscheduled that long).
+        Gives up after ``timeout`` s; the caller's own checks then say what is missing."""
+        last, quiet = None, 0
+        end = time.monotonic() + timeout
+        while quiet < polls and time.monotonic() < end:
             time.sleep(interval)
-            n = self.snapshot().messages
-            quiet = quiet + 1 if n == last else 0
+            snap = self.snapshot()
+            n = (snap.messages, snap.link.packets_received if snap.link else 0)
+            quiet = quiet + 1 if n == last and not snap.backlog else 0
             last = n
 
     # ------------------------------------------------------------------ reading state
+
+    def _delivered(self) -> int:
+        """Messages the source has handed the gateway: what the link returned, or a log's accepted."""
+        if self.spec.is_file:
+            return self.rejects.accepted
+        if self._receiver is None:
+            return 0
+        with self._rx_lock:
+            return self._receiver.delivered
 
     def _link_stats(self) -> link.LinkStats | None:
         if self.spec.is_file:
@@ -510,6 +528,8 @@ class Gateway:
     def snapshot(self) -> Snapshot:
         with self._lock:
             p = self.pipeline
+            st = self._link_stats()
+            backlog = max(self._delivered() - self._settled, 0)  # delivered read first: no false 0
             mean_true, max_true = {}, {}
             for name, tr in p.tracks.items():
                 e = np.abs(tr.true_profile_errors) if tr.true_profile_errors else None
@@ -520,11 +540,11 @@ class Gateway:
                 range_m=p.current_range_m, position_ne=p.corrected_ne,
                 filters={n: tr.status for n, tr in p.tracks.items()}, profiles=p.profile_tables(),
                 mean_abs_true_error_deg=mean_true, max_abs_true_error_deg=max_true,
-                link=self._link_stats(),
+                link=st,
                 notices=list(self._notices), messages=p.message_count, paused=self.paused,
                 recording=self.recording, done=self.done, error=self.error, track_ne=list(self._track),
                 gnss=p.gnss_summary(), laser_target=p.target_name(p.current_target),
-                vor_source=", ".join(p.vor_sources) or None,
+                vor_source=", ".join(p.vor_sources) or None, backlog=backlog,
             )
 
 

@@ -597,6 +597,7 @@ class MavlinkReceiver:
         self._selector: selectors.BaseSelector | None = None
         self.io_errors = 0
         self.eof = False
+        self.delivered = 0  # messages poll() has returned
         self._is_udp = isinstance(conn, mavutil.mavudp)
         self._is_tcp = isinstance(conn, mavutil.mavtcp)
         self._is_tcpin = isinstance(conn, mavutil.mavtcpin)
@@ -628,6 +629,7 @@ class MavlinkReceiver:
                 self._reset_parser()
             remaining = deadline - time.monotonic()
             if out or remaining <= 0 or self.eof:
+                self.delivered += len(out)
                 return out
             self._wait(remaining)
 
