@@ -29,6 +29,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavcommon
 from pymavlink.generator.mavcrc import x25crc_slow
+from senders import signed_sender
 
 from vorcal_link.logs import (
     LogError,
@@ -54,11 +55,7 @@ def _common_messages(n: int, seed: int = 1) -> list[tuple[float, Any]]:
     """A mixed stream: MAVLink 2, a few MAVLink 1, a few signed, arrays, strings, NaN."""
     rng = random.Random(seed)
     mav = mavcommon.MAVLink(None, srcSystem=1, srcComponent=1)
-    signed = mavcommon.MAVLink(None, srcSystem=2, srcComponent=1)
-    signed.signing.secret_key = bytes(range(32))
-    signed.signing.sign_outgoing = True
-    signed.signing.link_id = 1
-    signed.signing.timestamp = 1
+    signed = signed_sender(mavcommon, 2)
     out: list[tuple[float, Any]] = []
     for i in range(n):
         t = T0 + i * 0.01 + 1.3e-6

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavcommon
 from pymavlink.generator.mavcrc import x25crc_slow
+from senders import signed_sender
 
 from vorcal_link import logs
 from vorcal_link.logs import LogError, LogStats, TlogWriter, crc_extra_map, iter_tlog, mavlink_crc
@@ -36,11 +37,7 @@ def _messages(n: int, seed: int) -> list[tuple[float, bytes]]:
     long frames, and frames of ids no dialect knows (so no CRC_EXTRA can check them)."""
     rng = random.Random(seed)
     mav = mavcommon.MAVLink(None, srcSystem=1, srcComponent=1)
-    signed = mavcommon.MAVLink(None, srcSystem=2, srcComponent=1)
-    signed.signing.secret_key = bytes(range(32))
-    signed.signing.sign_outgoing = True
-    signed.signing.link_id = 1
-    signed.signing.timestamp = 1
+    signed = signed_sender(mavcommon, 2)
     out = []
     for i in range(n):
         k = rng.randrange(10)
