@@ -1,6 +1,6 @@
 """Gateway benchmarks: offline throughput against pymavlink's own decode, and live latency.
 
-    python bench/bench_pipeline.py [--hours 1.0] [--shots 200]
+    python bench/bench_pipeline.py [--hours 1.0] [--shots 200] [--live-only]
 
 Offline: a simulated sortie of ``--hours`` with every message at its realistic rate (ATTITUDE
 50 Hz, GLOBAL_POSITION_INT, ALTITUDE and SIM_STATE 10 Hz, VOR 5 Hz, HEARTBEAT and SYSTEM_TIME
@@ -12,6 +12,11 @@ Live: the simulator sends over UDP loopback at 10x real time; the gateway stamps
 message on arrival (wall clock) and each filter status it produces from that shot. Latency is
 arrival -> all three filters updated and their status published (the profile reflects the shot
 from then on; the next VOR sample gives the next profile point).
+
+Live, without the network: the same sortie recorded and replayed burst by burst through the
+gateway's batch handling, each shot's thread CPU time from its batch to the last status. Wall
+latency on a shared machine depends on what else runs; this depends only on the code (though a
+thread woken from sleep runs a little slower than this hot loop: its caches are cold).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +41,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 from sim.endpoint import run_endpoint  # noqa: E402
 from sim.trajectory import circuit_time  # noqa: E402
 from vorcal_link import config, dialect  # noqa: E402
-from vorcal_link.gateway import Gateway  # noqa: E402
+from vorcal_link.gateway import SHOT_MESSAGES, Gateway, _freeze_startup, warm_up  # noqa: E402
 from vorcal_link.process import write_report  # noqa: E402
 
 
@@ -122,20 +128,89 @@ def live_latency(shots: int, interval_s: float = 5.0, rate: float = 10.0) -> np.
     return np.array(lat) * 1e3
 
 
+def record_sortie(shots: int, interval_s: float, workdir: Path) -> list[tuple[float, Any]]:
+    """The sortie live_latency sends, written as a tlog and read back as (record time, message):
+    what the receiver would hand over, in order, with the time each left the simulator."""
+    s = config.load(overrides={"sensors.measurement_interval_s": interval_s})
+    path = workdir / "shots.tlog"
+    run_endpoint(s, str(path), rate=None, duration=interval_s * (shots + 1))
+    dialect.load()
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(str(path), dialect="vorcal")
+    out = []
+    while (m := conn.recv_match()) is not None:
+        out.append((m._timestamp, m))
+    return out
+
+
+def bursts(records: list[tuple[float, Any]]) -> list[list[tuple[float, Any]]]:
+    """The batches a live receiver returns: what the simulator sends at one instant arrives
+    together (it sleeps between instants), cut where the receiver cuts a read (SHOT_MESSAGES)."""
+    urgent = SHOT_MESSAGES
+    out: list[list[tuple[float, Any]]] = []
+    last = None
+    for t, m in records:
+        if t != last or not out:
+            out.append([])
+        out[-1].append((t, m))
+        last = t
+        if m.get_type() in urgent:
+            last = None  # the receiver returns: the rest of the instant is the next batch
+    return out
+
+
+def shot_cost(shots: int, interval_s: float = 5.0, clock=time.thread_time) -> np.ndarray:
+    """CPU time (ms) of each laser shot on the live path, first included, without the network
+    or the simulator: a recorded sortie replayed through a socket gateway's batch handling
+    (warmed up and frozen as start() does), burst by burst; a shot's cost runs from the start
+    of the batch holding its laser message to the last filter's status published. Thread CPU
+    time, so it does not count time the thread spent descheduled."""
+    with tempfile.TemporaryDirectory() as d:
+        records = record_sortie(shots, interval_s, Path(d))
+    s = config.load(overrides={"sensors.measurement_interval_s": interval_s})
+    done: dict[float, list[float]] = {}
+
+    def on_event(ev: dict) -> None:
+        if ev["type"] == "filter_status":
+            done.setdefault(round(ev["t"], 3), []).append(clock())
+
+    gw = Gateway(s, "udpin:127.0.0.1:14550", on_event=on_event)  # never opened: only _handle runs
+    warm_up(gw.pipeline)
+    _freeze_startup()
+    started: dict[float, float] = {}
+    for batch in bursts(records):
+        t0 = clock()
+        for _, m in batch:
+            if m.get_type() == "VORCAL_LASER_RANGE":
+                started[round(m.time_usec / 1e6, 3)] = t0
+        gw._handle(batch)
+    cost = [max(done[t]) - t0 for t, t0 in sorted(started.items()) if len(done.get(t, ())) == len(gw.pipeline.tracks)]
+    return np.array(cost) * 1e3
+
+
 def live(shots: int) -> None:
+    print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    cost = shot_cost(shots)
+    print(f"live path CPU per shot (recorded sortie replayed, no network): n={len(cost)} "
+          f"median {np.median(cost):.2f} ms, p99 {np.percentile(cost, 99):.2f} ms, max {cost.max():.2f} ms, "
+          f"first shot {cost[0]:.2f} ms")
     lat_ms = live_latency(shots)
     print(f"live latency, laser arrival -> all filters' status published: n={len(lat_ms)} "
           f"median {np.median(lat_ms):.2f} ms, p99 {np.percentile(lat_ms, 99):.2f} ms, max {lat_ms.max():.2f} ms, "
           f"first shot {lat_ms[0]:.2f} ms")
+    print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--shots", type=int, default=200, help="live laser shots (one every 5 s of sortie time)")
+    ap.add_argument("--live-only", action="store_true", help="only the live figures")
     args = ap.parse_args()
-    with tempfile.TemporaryDirectory() as d:
-        offline(args.hours, Path(d))
+    if not args.live_only:
+        with tempfile.TemporaryDirectory() as d:
+            offline(args.hours, Path(d))
     live(args.shots)
 
 

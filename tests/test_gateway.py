@@ -259,3 +259,25 @@ def test_warm_up_leaves_the_pipeline_as_it_was():
         np.testing.assert_array_equal(f.P, f0.P)
         assert f.stats.updates == 0 and f.revision == 0 and (f.fix == f0.fix).all()
         assert f.window.statistic()[2][0] == 0  # no shots in its integrity window
+
+
+def test_a_live_feed_ends_after_each_shot_message():
+    """A socket's batch is fed in parts that end after a laser or angles message (so a shot's
+    status is published before the rest of the batch is processed), none longer than the chunk;
+    a log's is fed in whole chunks. Nothing is lost or reordered."""
+    from vorcal_link.gateway import SHOT_MESSAGES, _feeds
+
+    class M:
+        def __init__(self, kind: str, i: int) -> None:
+            self.kind, self.i = kind, i
+
+        def get_type(self) -> str:
+            return self.kind
+
+    kinds = ["ATTITUDE", "VORCAL_LASER_RANGE", "VORCAL_LOS_ANGLES", "ATTITUDE", "ATTITUDE", "ATTITUDE",
+             "VORCAL_LOS_ANGLES"] + ["ATTITUDE"] * 5
+    held = [(0.0, M(k, i)) for i, k in enumerate(kinds)]
+    live = [[m.i for m in part] for part in _feeds(held, 3, cut_after=SHOT_MESSAGES)]
+    assert live == [[0, 1], [2], [3, 4, 5], [6], [7, 8, 9], [10, 11]]
+    logged = [[m.i for m in part] for part in _feeds(held, 5)]
+    assert logged == [[0, 1, 2, 3, 4], [5, 6, 7, 8, 9], [10, 11]]

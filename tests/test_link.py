@@ -225,6 +225,37 @@ def test_type_filter_counts_but_does_not_return(udp):
     assert rx.stats().accepted == 2
 
 
+def test_urgent_types_end_a_poll_at_the_read_that_brought_them(udp):
+    # a burst already waiting on the socket: the poll stops at the laser shot's datagrams, the
+    # rest comes with the next polls, in order and complete
+    rx, tx, _ = udp(urgent={"VORCAL_LASER_RANGE", "VORCAL_LOS_ANGLES"})
+    link.send(tx, tx.mav.vorcal_vor_radial_encode(1, 90.0, b"ABC", 113000, -50.0, 1))
+    link.send(tx, laser(tx, 2))
+    link.send(tx, tx.mav.vorcal_los_angles_encode(2, 0.5, -0.25, 1))
+    link.send(tx, tx.mav.vorcal_vor_radial_encode(3, 91.0, b"ABC", 113000, -50.0, 1))
+    link.send(tx, tx.mav.heartbeat_encode(6, 8, 0, 0, 4))
+    batches: list[list[str]] = []
+    end = time.monotonic() + 30.0
+    while sum(map(len, batches)) < 5 and time.monotonic() < end:
+        got = rx.poll(0.05)
+        if got:
+            batches.append([m.get_type() for _, m in got])
+    assert [t for b in batches for t in b] == ["VORCAL_VOR_RADIAL", "VORCAL_LASER_RANGE", "VORCAL_LOS_ANGLES",
+                                               "VORCAL_VOR_RADIAL", "HEARTBEAT"]
+    for b in batches:  # a shot's message is always the last of its batch
+        assert all(t not in rx.urgent for t in b[:-1]), batches
+    assert rx.delivered == 5
+
+
+def test_without_urgent_types_a_poll_reads_the_whole_burst(udp):
+    rx, tx, _ = udp()
+    for i in range(5):
+        link.send(tx, laser(tx, 10 + i))
+    first = rx.poll(5.0)  # loopback queues each datagram before sendto returns
+    assert [m.time_usec for _, m in first + collect(rx, 5 - len(first))] == [10, 11, 12, 13, 14]
+    assert len(first) == 5
+
+
 def test_tcp_server_and_client_loopback():
     port = free_port(socket.SOCK_STREAM)
     server = link.open_mavlink(f"tcpin:127.0.0.1:{port}")

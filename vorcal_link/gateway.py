@@ -36,6 +36,10 @@ FILE_CHUNK = 4096
 """A log's messages per hold of the lock (about 40 ms of work): the pipeline stages VOR samples
 and runs their geometry once per feed, so a longer feed is cheaper (half the pipeline's time
 against 200), and a display reading a replay waits no more than a frame."""
+SHOT_MESSAGES = frozenset({"VORCAL_LASER_RANGE", "VORCAL_LOS_ANGLES"})
+"""A live link hands these over at once, and the pipeline takes the batch up to them in one
+feed: a shot's filter status is then published before the rest of a burst (the VOR sample of
+the same instant, a backlog) is even read."""
 STALE_HEARTBEAT_S = 5.0  # the aircraft sends one a second: five missed is a notice
 STATUS_SCHEMA = {"type": "object", "properties": {
     "t": {"type": "number"}, "filter": {"type": "string"}, "sigma_cal_deg": {"type": "number"},
@@ -234,7 +238,7 @@ class Gateway:
 
     def _run_socket(self) -> None:
         conn, self._conn = self._conn or link.open_mavlink(self.url, signing=self.signing), None
-        self._receiver = link.MavlinkReceiver(conn, source=self.source)
+        self._receiver = link.MavlinkReceiver(conn, source=self.source, urgent=SHOT_MESSAGES)
         self.validator = self._receiver.validator
         next_link_record = 0.0
         stale = False
@@ -332,9 +336,9 @@ class Gateway:
             while self._pause.is_set() and not self._stop.is_set():
                 time.sleep(0.05)  # a log just waits
         held, self._held = self._held, []
-        for i in range(0, len(held), chunk):
+        for part in _feeds(held, chunk, cut_after=None if self.spec.is_file else SHOT_MESSAGES):
             with self._lock:
-                for ev in self.pipeline.feed_many([msg for _, msg in held[i:i + chunk]]):
+                for ev in self.pipeline.feed_many(part):
                     self._publish(ev)
         self._settled = self._taken - len(self._held)
 
@@ -585,6 +589,23 @@ def warm_up(pipeline: Pipeline) -> None:
         f.window.statistic()
         f.corrected_position(lat, lon, alt)
         f.is_positive_definite()
+
+
+def _feeds(held: list[tuple[float, Any]], chunk: int, cut_after: frozenset[str] | None = None):
+    """The messages of ``held`` in feeds of at most ``chunk``, each also ending after any
+    message of a ``cut_after`` type (the pipeline publishes a feed's events when it ends)."""
+    if not cut_after:
+        for i in range(0, len(held), chunk):
+            yield [msg for _, msg in held[i:i + chunk]]
+        return
+    part: list[Any] = []
+    for _, msg in held:
+        part.append(msg)
+        if len(part) >= chunk or (cut_after and msg.get_type() in cut_after):
+            yield part
+            part = []
+    if part:
+        yield part
 
 
 def _file_link_stats(rejects: link.RejectCounter, eof: bool, source: SourcePolicy | None = None,

@@ -557,6 +557,9 @@ class MavlinkReceiver:
     accepted message for ``tcp_idle_s`` is closed; when the cap is reached, a newcomer takes
     the place of the longest-silent client if that one has been silent ``tcp_evict_s``, and is
     refused (counted) otherwise. "Silent" means no *accepted* message: garbage keeps no slot.
+
+    ``urgent`` message types end a poll at the read that brought them, however much more is
+    waiting, so the caller can act on them at once (the gateway: a laser shot).
     """
 
     def __init__(
@@ -573,6 +576,7 @@ class MavlinkReceiver:
         tcp_idle_s: float = TCP_IDLE_S,
         tcp_evict_s: float = TCP_EVICT_S,
         max_clients: int = TCP_MAX_CLIENTS,
+        urgent: Iterable[str] = (),
     ) -> None:
         dialect.load()
         from pymavlink import mavutil
@@ -583,6 +587,9 @@ class MavlinkReceiver:
         self.rate_window_s = rate_window_s
         self.reconnect_interval_s = reconnect_interval_s
         self.max_batch = max_batch
+        # poll returns as soon as a read brings one of these: a burst behind it (a simulator
+        # catching up, a TCP backlog) is read after the caller has processed it, not before
+        self.urgent = frozenset(urgent)
         self.clock = clock
         self.rejects = RejectCounter()
         self.validator = ValidatorState()
@@ -714,6 +721,7 @@ class MavlinkReceiver:
                 self.rejects.reject("bad_crc_or_frame")
                 self._reset_parser()
                 continue
+            n0 = len(out)
             for m in msgs:
                 self._handle(t, m, out)
             if self._is_udp and self.conn.mav.buf_len() > 0:
@@ -721,6 +729,8 @@ class MavlinkReceiver:
                 # datagram's packets.
                 self.rejects.reject("bad_length")
                 self._reset_parser()
+            if self._brought_urgent(out, n0):
+                return
 
     def _drain_file(self, out: list[tuple[float, Any]]) -> None:
         for _ in range(self.max_batch):
@@ -731,6 +741,11 @@ class MavlinkReceiver:
             t = float(getattr(m, "_timestamp", 0.0) or 0.0)
             self._now = t
             self._handle(t, m, out)
+
+    def _brought_urgent(self, out: list[tuple[float, Any]], n0: int) -> bool:
+        """Did the messages accepted since ``out[n0]`` include an ``urgent`` type?"""
+        urgent = self.urgent
+        return bool(urgent) and any(m.get_type() in urgent for _, m in out[n0:])
 
     def _read_chunk(self) -> bytes:
         """One datagram (UDP) or whatever bytes are waiting (TCP, serial); b'' if none."""
@@ -793,9 +808,13 @@ class MavlinkReceiver:
                     self.rejects.reject("bad_crc_or_frame")
                     _reset_mav(client.mav)
                     continue
+                n0 = len(out)
                 for m in msgs:
                     if self._handle(t, m, out):
                         client.last_ok = time.monotonic()
+                if self._brought_urgent(out, n0):
+                    got = False  # return now; the other clients are read on the next poll
+                    break
             if not got:
                 break
         now = time.monotonic()
