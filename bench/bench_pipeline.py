@@ -22,6 +22,7 @@ thread woken from sleep runs a little slower than this hot loop: its caches are 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import os
 import socket
 import subprocess
@@ -93,10 +94,12 @@ class StampingGateway(Gateway):
         super()._handle(batch)
 
 
-def live_latency(shots: int, interval_s: float = 5.0, rate: float = 10.0) -> np.ndarray:
+def live_latency(shots: int, interval_s: float = 5.0, rate: float = 10.0, dashboard: bool = False) -> np.ndarray:
     """Latency (ms) of each laser shot, first included: arrival at the receiver -> the status
     event of the last filter it updated, published. A shot every ``interval_s`` of sortie time
-    keeps the run short; every other message comes at its usual rate."""
+    keeps the run short; every other message comes at its usual rate. ``dashboard``: with the
+    Textual dashboard running headless in this process meanwhile (redrawing at its 10 Hz), as
+    ``vorcal tui`` and ``vorcal demo`` run it: a second thread that wants the interpreter."""
     s = config.load(overrides={"sensors.measurement_interval_s": interval_s})
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sk:
         sk.bind(("127.0.0.1", 0))
@@ -117,7 +120,10 @@ def live_latency(shots: int, interval_s: float = 5.0, rate: float = 10.0) -> np.
     sim = subprocess.Popen([sys.executable, "-m", "vorcal_link.cli", "sim", "--out", f"udpout:127.0.0.1:{port}",
                             "--rate", str(rate), "--duration", str(duration),
                             "--set", f"sensors.measurement_interval_s={interval_s}"], stderr=subprocess.DEVNULL)
-    sim.wait()
+    if dashboard:
+        asyncio.run(_dashboard_while(gw, sim))
+    else:
+        sim.wait()
     time.sleep(1.0)
     gw.stop()
     lat = []
@@ -126,6 +132,16 @@ def live_latency(shots: int, interval_s: float = 5.0, rate: float = 10.0) -> np.
         if stamps and len(stamps) == len(gw.pipeline.tracks):
             lat.append(max(stamps) - arrived)
     return np.array(lat) * 1e3
+
+
+async def _dashboard_while(gw: Gateway, sim: subprocess.Popen) -> None:
+    """The dashboard, headless, on ``gw`` until the simulator exits."""
+    from tui.app import VorcalApp
+
+    app = VorcalApp(gw, source_label="bench", start_gateway=False)
+    async with app.run_test(size=(150, 46)):
+        while sim.poll() is None:
+            await asyncio.sleep(0.05)
 
 
 def record_sortie(shots: int, interval_s: float, workdir: Path) -> list[tuple[float, Any]]:

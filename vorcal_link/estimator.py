@@ -244,19 +244,20 @@ class ErrorStateFilter:
         for it in range(self.iterations + 1):
             x_full = np.zeros((self.runs, self.space.n))
             x_full[:, self.index] = x_i
-            z_hat = sight.evaluate(x_full, nav)
             # D at the corrected position: the Jacobian of h about the current estimate
-            D, R = measurement_model(self.s, self.design, sight.jacobian(x_full, nav), R_shot)
+            z_hat, D_full = sight.linearise(x_full, nav)
+            D, R = measurement_model(self.s, self.design, D_full, R_shot)
             y = sight.residual(z, z_hat) + np.einsum("rij,rj->ri", D, x_i - x_prior)
             if it == 0:
-                K, S = kalman.gain(P_prior, D, R)
+                K0, S = kalman.gain(P_prior, D, R)
                 d2 = y**2 / np.diagonal(S, axis1=-2, axis2=-1)
                 accept = (d2 <= self.threshold) & avail
                 accept[fixing] = avail[fixing]  # a fix defines the position: no prior to gate it on
                 y = np.where(avail, y, 0.0)
                 innovation, nis, D0, S0 = y, np.where(accept, d2, 0.0), D, S
             (Dm, Rm), ym = kalman.select_rows(D, R, accept), y * accept
-            K, _ = kalman.gain(P_prior, Dm, Rm)
+            # every row accepted on the first pass: the gain just computed is this one
+            K = K0 if it == 0 and Dm is D and Rm is R else kalman.gain(P_prior, Dm, Rm)[0]
             if self.mask is not None:
                 K = K * self.mask[self.index][:, None]
             x_new = x_prior + np.einsum("rij,rj->ri", K, ym)
@@ -289,8 +290,9 @@ class ErrorStateFilter:
         testing = self.fix == UNCONFIRMED
         x_full = np.zeros((self.runs, self.space.n))
         x_full[:, self.index] = self.x
-        y = sight.residual(z, sight.evaluate(x_full, nav))
-        D, R = measurement_model(self.s, self.design, sight.jacobian(x_full, nav), sight.covariance(nav))
+        z_hat, D_full = sight.linearise(x_full, nav)
+        y = sight.residual(z, z_hat)
+        D, R = measurement_model(self.s, self.design, D_full, sight.covariance(nav))
         S = D @ self.P @ np.swapaxes(D, -1, -2) + R
         # components not measured: unit variance and zero innovation, so they add nothing
         off = ~avail

@@ -54,14 +54,20 @@ def expected_measurement(x: np.ndarray, lat, lon, alt, station: Station, space: 
     the target.
     """
     x = np.asarray(x, float)
-    lat, lon, alt = (np.asarray(a, float) for a in (lat, lon, alt))
-    m, n = geometry.radii(lat)
-    lat_t = lat - x[..., IDX["dr_N"]] / (m + alt)
-    lon_t = lon - x[..., IDX["dr_E"]] / ((n + alt) * np.cos(lat))
-    alt_t = alt - x[..., IDX["dh1"]] - x[..., IDX["dh2"]]
-    d = station.ecef - geometry.geodetic_to_ecef(lat_t, lon_t, alt_t)
-    rho = np.einsum("...ij,...j->...i", geometry.ecef_to_ned_matrix(lat_t, lon_t), d)
-    rng = np.linalg.norm(rho, axis=-1)
+    lat_t, lon_t, alt_t = model.corrected_position(x, *(np.asarray(a, float) for a in (lat, lon, alt)))
+    return _expected_along(x, *_line_of_sight(lat_t, lon_t, alt_t, station), space)
+
+
+def _line_of_sight(lat, lon, alt, station: Station) -> tuple[np.ndarray, np.ndarray]:
+    """rho (..., 3), the NED vector from the aircraft at ``lat, lon, alt`` to ``station``, and
+    its length: h(x) and D both start from it (at the corrected position)."""
+    d = station.ecef - geometry.geodetic_to_ecef(lat, lon, alt)
+    rho = np.einsum("...ij,...j->...i", geometry.ecef_to_ned_matrix(lat, lon), d)
+    return rho, np.linalg.norm(rho, axis=-1)
+
+
+def _expected_along(x: np.ndarray, rho: np.ndarray, rng: np.ndarray, space: StateSpace | None) -> np.ndarray:
+    """h(x) from the true line of sight rho (its length rng): expected_measurement's rest."""
     u = _rotate_small(x[..., 4:7], rho / rng[..., None])
     az, el = los_angles(u)
     if space is not None and "b_az" in space.idx:
@@ -87,10 +93,13 @@ def measurement_matrix(lat, lon, alt, station: Station, space: StateSpace | None
     carried, adds 1 to the azimuth row.
     """
     lat, lon, alt = np.broadcast_arrays(*(np.asarray(a, float) for a in (lat, lon, alt)))
+    return _matrix_along(lat, lon, alt, *_line_of_sight(lat, lon, alt, station), space)
+
+
+def _matrix_along(lat, lon, alt, rho: np.ndarray, R: np.ndarray, space: StateSpace | None) -> np.ndarray:
+    """D at ``lat, lon, alt`` (broadcast alike) from its line of sight rho (length R):
+    measurement_matrix's rest."""
     m, n = geometry.radii(lat)
-    d = station.ecef - geometry.geodetic_to_ecef(lat, lon, alt)
-    rho = np.einsum("...ij,...j->...i", geometry.ecef_to_ned_matrix(lat, lon), d)
-    R = np.linalg.norm(rho, axis=-1)
     u = rho / R[..., None]
     un, ue, ud = u[..., 0], u[..., 1], u[..., 2]
     h2 = un**2 + ue**2
@@ -168,6 +177,15 @@ class TargetSight:
 
     def residual(self, z: np.ndarray, z_hat: np.ndarray) -> np.ndarray:
         return measurement_residual(z, z_hat)
+
+    def linearise(self, x: np.ndarray, nav: Nav) -> tuple[np.ndarray, np.ndarray]:
+        """(evaluate(x, nav), jacobian(x, nav)), the same numbers, with the line of sight from
+        the corrected position (which both start from) computed once: an iterated update
+        needs both at every pass."""
+        x = np.asarray(x, float)
+        lat, lon, alt = np.broadcast_arrays(*model.corrected_position(x, nav.lat, nav.lon, nav.alt))
+        rho, rng = _line_of_sight(lat, lon, alt, self.target)
+        return _expected_along(x, rho, rng, self.space), _matrix_along(lat, lon, alt, rho, rng, self.space)
 
 
 # --------------------------------------------------------------------------- GNSS

@@ -1074,12 +1074,12 @@ class Pipeline:
         """Simulator truth (lat, lon) within 0.2 s of ``t``, if the source sends it."""
         if not self.truth:
             return None
-        ts = [a for a, _, _ in self.truth]
-        i = bisect.bisect_left(ts, t)
-        best = min((j for j in (i - 1, i) if 0 <= j < len(ts)), key=lambda j: abs(ts[j] - t))
-        if abs(ts[best] - t) > 0.2:
+        truth = self.truth  # in time order: searched where it lies, not copied (600 entries a shot)
+        i = bisect.bisect_left(truth, t, key=_first)
+        best = min((j for j in (i - 1, i) if 0 <= j < len(truth)), key=lambda j: abs(truth[j][0] - t))
+        if abs(truth[best][0] - t) > 0.2:
             return None
-        return self.truth[best][1], self.truth[best][2]
+        return truth[best][1], truth[best][2]
 
     def _notice(self, t: float, level: str, text: str) -> None:
         key = (level, text)
@@ -1135,6 +1135,10 @@ class Pipeline:
         for name in self.gnss_replaced:
             out[name] = out[self.reference.filt.name]
         return {name: out[name] for name in self.tracks}
+
+
+def _first(item: tuple) -> Any:
+    return item[0]
 
 
 def _vet(profile: calibration.Profile, b, e, sg, validity: str) -> None:
