@@ -17,6 +17,10 @@ Live, without the network: the same sortie recorded and replayed burst by burst 
 gateway's batch handling, each shot's thread CPU time from its batch to the last status. Wall
 latency on a shared machine depends on what else runs; this depends only on the code (though a
 thread woken from sleep runs a little slower than this hot loop: its caches are cold).
+
+With ``--dashboard``: the live latency again with the Textual dashboard headless in this process
+(as ``vorcal tui`` and ``vorcal demo`` run it), at CPython's default thread switch interval and
+at a shorter candidate (``--switch-interval``).
 """
 
 from __future__ import annotations
@@ -205,6 +209,23 @@ def shot_cost(shots: int, interval_s: float = 5.0, clock=time.thread_time) -> np
     return np.array(cost) * 1e3
 
 
+def dashboard(shots: int, candidate_s: float) -> None:
+    """Latency with the dashboard in the process, at CPython's default thread switch interval
+    (5 ms: a thread waiting for the interpreter lock gets it only after the running one held it
+    that long) and at ``candidate_s``."""
+    default = sys.getswitchinterval()
+    for interval in (default, candidate_s):
+        sys.setswitchinterval(interval)
+        try:
+            lat_ms = live_latency(shots, dashboard=True)
+        finally:
+            sys.setswitchinterval(default)
+        print(f"with the dashboard, switch interval {interval * 1e3:g} ms: n={len(lat_ms)} "
+              f"median {np.median(lat_ms):.2f} ms, p90 {np.percentile(lat_ms, 90):.2f} ms, "
+              f"p99 {np.percentile(lat_ms, 99):.2f} ms, max {lat_ms.max():.2f} ms, first shot {lat_ms[0]:.2f} ms; "
+              f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+
+
 def live(shots: int) -> None:
     print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     cost = shot_cost(shots)
@@ -223,11 +244,18 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--shots", type=int, default=200, help="live laser shots (one every 5 s of sortie time)")
     ap.add_argument("--live-only", action="store_true", help="only the live figures")
+    ap.add_argument("--dashboard", action="store_true",
+                    help="also the live latency with the dashboard running in the process, at the default thread "
+                         "switch interval and at --switch-interval")
+    ap.add_argument("--switch-interval", type=float, default=0.0005, metavar="S",
+                    help="the candidate switch interval for --dashboard (default 0.0005)")
     args = ap.parse_args()
     if not args.live_only:
         with tempfile.TemporaryDirectory() as d:
             offline(args.hours, Path(d))
     live(args.shots)
+    if args.dashboard:
+        dashboard(args.shots, args.switch_interval)
 
 
 if __name__ == "__main__":
