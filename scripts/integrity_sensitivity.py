@@ -7,8 +7,9 @@ The sensors are simulated with the shipped sigmas (range 5 m, resolver angles 3.
 filter is told sigma x factor for one of them (range, or both angles) and runs the live EKF on
 nonlinear truth (sim.montecarlo.nonlinear_filter). After every shot with at least
 NIS_WINDOW_MIN_SHOTS confirmed shots in the window, the joint NIS of the last ten shots
-(vorcal_link.innovations) is tested against its two-sided NIS_WINDOW_P chi-square bounds, as the
-pipeline does for every profile bin. Printed per filter and factor: the fraction of those
+(vorcal_link.innovations) is tested as the pipeline tests it for every profile bin
+(innovations.inconsistent: its two-sided NIS_WINDOW_P chi-square bounds, and the count of gated
+components). Printed per filter and factor: the fraction of those
 windows outside the bounds, the fraction of sorties with any, and the run-average joint NIS
 over its degrees of freedom (1 for a filter whose R is right).
 """
@@ -26,10 +27,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim.montecarlo import _setup, sortie_epochs  # noqa: E402
 from sim.sortie import simulate  # noqa: E402
-from vorcal_link import config, kalman  # noqa: E402
+from vorcal_link import config  # noqa: E402
 from vorcal_link.estimator import ErrorStateFilter  # noqa: E402
 from vorcal_link.filters import DESIGNS  # noqa: E402
-from vorcal_link.pipeline import NIS_WINDOW_MIN_SHOTS, NIS_WINDOW_P  # noqa: E402
+from vorcal_link.innovations import NIS_WINDOW_MIN_SHOTS, inconsistent  # noqa: E402
 
 KEYS = {"range": ("sensors.range_sigma_m",), "angles": ("sensors.azimuth_sigma_rad", "sensors.elevation_sigma_rad")}
 
@@ -42,11 +43,10 @@ def flagged(s_filter, design, data, Phi, Qd) -> tuple[np.ndarray, np.ndarray]:
     for m, k in enumerate(sortie_epochs(data)):
         f.propagate_with(Phi[m], Qd[m])
         f.update(data.z[:, m], data.lat[:, k], data.lon[:, k], data.alt[:, k])
-        nis, dof, shots = f.window.statistic()
+        stat = f.window.statistic()
+        nis, dof, shots = stat
         tested = (shots >= NIS_WINDOW_MIN_SHOTS) & (dof > 0)
-        lo = np.array([kalman.gate_threshold((1 - NIS_WINDOW_P) / 2, d) if d else 0.0 for d in dof])
-        hi = np.array([kalman.gate_threshold((1 + NIS_WINDOW_P) / 2, d) if d else np.inf for d in dof])
-        out.append(tested & ((nis < lo) | (nis > hi)))
+        out.append(inconsistent(f.window, s_filter.filter.gate_probability, stat))
         ratio.append(np.where(tested, nis / np.maximum(dof, 1), np.nan))
     return np.stack(out, 1), np.stack(ratio, 1)
 

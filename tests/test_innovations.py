@@ -146,3 +146,46 @@ def test_window_nis_is_chi_square_on_the_shipped_filters(window_statistics, name
     full = shots == 10
     u = chi2.cdf(nis[full], dof[full])
     assert np.mean((u < 0.005) | (u > 0.995)) < 0.02, name
+
+
+def test_gated_tail_is_the_binomial_upper_tail():
+    from scipy.stats import binom
+
+    from vorcal_link.innovations import gated_tail
+
+    for g, n, p in [(1, 30, 0.9999), (2, 30, 0.9999), (3, 12, 0.99), (5, 30, 0.9), (0, 30, 0.9999)]:
+        assert gated_tail(g, n, p) == pytest.approx(binom.sf(g - 1, n, 1 - p), rel=1e-9, abs=1e-15)
+
+
+def _window_with(gated_per_shot: list[int], runs: int = 1) -> InnovationWindow:
+    """A window of 1-state shots with unit innovations and variances (NIS = dof, well inside its
+    bounds), ``gated_per_shot[k]`` of shot k's 3 components rejected by the gate."""
+    w = InnovationWindow(runs)
+    n = 1
+    for g in gated_per_shot:
+        gated = np.zeros((runs, 3), bool)
+        gated[:, :g] = True
+        counted = ~gated
+        y = np.where(counted, 1.0, 0.0)
+        S = np.broadcast_to(np.eye(3), (runs, 3, 3))
+        D = np.zeros((runs, 3, n))
+        w.add(y, S, counted, D, np.zeros((runs, n, 3)), D, S, np.ones((runs, n, n)), gated=gated)
+    return w
+
+
+def test_a_window_that_gated_twice_is_inconsistent_even_with_a_normal_nis():
+    """One rejection is a glitch; two in the window are a filter that believes a sensor better
+    than it is (the pipeline's sortie of that case: tests/test_gaps.py). Re-opening the filter
+    leaves the NIS but keeps the rejections."""
+    from vorcal_link.innovations import inconsistent
+
+    p = Scenario().filter.gate_probability
+    assert not inconsistent(_window_with([0] * 10), p)[0]
+    assert not inconsistent(_window_with([0, 1] + [0] * 8), p)[0]
+    assert inconsistent(_window_with([0, 1, 0, 1] + [0] * 6), p)[0]
+    assert inconsistent(_window_with([1, 1]), p)[0]  # before the NIS is tested (five shots)
+    assert not inconsistent(_window_with([1] + [0] * 10 + [1]), p)[0]  # the first has left the window
+    w = _window_with([1, 0, 1])
+    w.exclude(np.array([True]))
+    assert inconsistent(w, p)[0]
+    assert w.statistic()[1][0] == 0  # nothing left in the NIS

@@ -271,10 +271,10 @@ class ErrorStateFilter:
         self.fix[fixing] = UNCONFIRMED
         self.confirmations[fixing] = 0
         # a confirmed filter's shots enter the integrity window; a fix's NIS is on the 3 km prior
-        counted = accept & (self.fix == CONFIRMED)[:, None]
-        self.window.add(innovation, S0, counted, D0, K, Dm, Rm, P_prior)
-        self.stats.fixes += int(fixing.sum())
+        confirmed = (self.fix == CONFIRMED)[:, None]
         rejected = avail & ~accept
+        self.window.add(innovation, S0, accept & confirmed, D0, K, Dm, Rm, P_prior, gated=rejected & confirmed)
+        self.stats.fixes += int(fixing.sum())
         self.streak = np.where(rejected, self.streak + 1, np.where(avail, 0, self.streak))
         self.gated_per_run += rejected
         self.stats.updates += 1

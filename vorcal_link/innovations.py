@@ -22,6 +22,8 @@ optimal gain, the masked rows of P D^T for a consider filter), is carried by eve
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 WINDOW_SHOTS = 10
@@ -40,6 +42,7 @@ class InnovationWindow:
         self.sizes: list[int] = []  # components per shot in the window
         self.Y = np.zeros((runs, 0))
         self.on = np.zeros((runs, 0), bool)
+        self.gated = np.zeros((runs, 0), bool)  # components the gate rejected, of confirmed shots
         self.Sigma = np.zeros((runs, 0, 0))
         self.G: np.ndarray | None = None
 
@@ -57,10 +60,12 @@ class InnovationWindow:
         if self.sizes:
             self.G = self.G - K @ (D @ self.G)
 
-    def add(self, y, S, counted, D, K, Dm, Rm, P_prior) -> None:
+    def add(self, y, S, counted, D, K, Dm, Rm, P_prior, gated=None) -> None:
         """Shot k: its innovation y (runs, m) with covariance S on the prior, the Jacobian D it was
         taken with, and the update that followed (gain K on the accepted rows Dm, Rm of the prior
-        P_prior). Call instead of :meth:`correct` for this update."""
+        P_prior). ``counted`` are the components in the NIS, ``gated`` (runs, m) those the gate
+        rejected (they are not in the NIS: see :meth:`gated_count`). Call instead of
+        :meth:`correct` for this update."""
         runs, m = y.shape
         if self.G is None:
             self.G = np.zeros((runs, P_prior.shape[-1], 0))
@@ -77,17 +82,27 @@ class InnovationWindow:
         self.Sigma = Sigma
         self.Y = np.concatenate([self.Y, np.where(counted, y, 0.0)], axis=1)
         self.on = np.concatenate([self.on, counted], axis=1)
+        self.gated = np.concatenate([self.gated, np.zeros_like(counted) if gated is None else gated], axis=1)
         self.G = np.concatenate([self.G, Gk], axis=2)
         self.sizes.append(m)
         if len(self.sizes) > self.size:
             drop = self.sizes.pop(0)
-            self.Y, self.on = self.Y[:, drop:], self.on[:, drop:]
+            self.Y, self.on, self.gated = self.Y[:, drop:], self.on[:, drop:], self.gated[:, drop:]
             self.Sigma, self.G = self.Sigma[:, drop:, drop:], self.G[:, :, drop:]
 
     def exclude(self, runs: np.ndarray) -> None:
-        """Leave ``runs`` (bool (runs,)) out of every shot now in the window (a re-opened filter)."""
+        """Leave ``runs`` (bool (runs,)) out of the NIS of every shot now in the window (a re-opened
+        filter: its innovations were taken about a state it has dropped). Their gated components
+        stay: they are evidence about the filter's model, not about the dropped state."""
         self.on[runs] = False
         self.Y[runs] = 0.0
+
+    def gated_count(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per run: the components of the window the gate rejected, and those it tested (counted
+        or rejected). The NIS leaves a rejected component out, so a filter that believes a sensor
+        far better than it is gates its shots and keeps a normal NIS on the few that pass; the
+        count is what shows it (a consistent filter rejects a component with 1 - gate_probability)."""
+        return self.gated.sum(axis=1), (self.on | self.gated).sum(axis=1)
 
     def stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The window's innovations Y (runs, M) in time order, their joint covariance Sigma
@@ -110,3 +125,48 @@ class InnovationWindow:
         first = np.concatenate([[0], np.cumsum(self.sizes[:-1])]).astype(int)
         shots = (np.add.reduceat(on, first, axis=1) > 0).sum(axis=1)
         return nis, on.sum(axis=1), shots
+
+
+
+NIS_WINDOW_P = 0.999
+"""Two-sided probability of the windowed-NIS bounds: a consistent filter is flagged about once
+in a thousand windows."""
+NIS_WINDOW_MIN_SHOTS = 5
+"""Confirmed shots in the window before it is tested."""
+
+
+def gated_tail(gated: int, tested: int, gate_probability: float) -> float:
+    """P(at least ``gated`` of ``tested`` components rejected) for a consistent filter, each
+    component rejected alone with 1 - gate_probability: the binomial upper tail."""
+    q = 1.0 - gate_probability
+    if gated <= 0:
+        return 1.0
+    if q <= 0.0:
+        return 0.0
+    return max(0.0, 1.0 - sum(math.comb(tested, k) * q**k * (1.0 - q) ** (tested - k) for k in range(gated)))
+
+
+def inconsistent(window: InnovationWindow, gate_probability: float,
+                 statistic: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Per run: is the window evidence that the filter is wrong? Either test:
+
+    * its joint NIS outside the two-sided NIS_WINDOW_P bounds of chi2(dof), once the window
+      holds NIS_WINDOW_MIN_SHOTS confirmed shots;
+    * more than one component rejected by the gate, with a binomial tail below
+      (1 - NIS_WINDOW_P) / 2, at any shot: a filter that believes a sensor far better than it
+      is gates most of its shots, and the few that pass keep the NIS normal. One rejection is a
+      glitch; with the 0.9999 gate two in ten shots already fail the test.
+
+    ``statistic`` is ``window.statistic()`` when the caller has it.
+    """
+    from .kalman import gate_threshold
+
+    nis, dof, shots = window.statistic() if statistic is None else statistic
+    gated, tested = window.gated_count()
+    out = np.zeros(window.runs, bool)
+    for r in np.flatnonzero((shots >= NIS_WINDOW_MIN_SHOTS) & (dof > 0)):
+        d = int(dof[r])
+        out[r] = not gate_threshold((1 - NIS_WINDOW_P) / 2, d) <= nis[r] <= gate_threshold((1 + NIS_WINDOW_P) / 2, d)
+    for r in np.flatnonzero(~out & (gated > 1)):
+        out[r] = gated_tail(int(gated[r]), int(tested[r]), gate_probability) < (1 - NIS_WINDOW_P) / 2
+    return out

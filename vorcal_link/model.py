@@ -21,6 +21,7 @@ import numpy as np
 
 from . import geometry
 from .config import Scenario
+from .expm import expm
 
 STATES: tuple[str, ...] = (
     # x1: INS errors
@@ -236,9 +237,9 @@ def discretize(A: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np
     """Transition matrix Phi and discrete process noise Qd over ``dt`` by Van Loan's method.
 
     expm([[-A, Q], [0, A^T]] dt) = [[., Phi^-1 Qd], [0, Phi^T]], so Phi and Qd come from one
-    matrix exponential, exact for A and Q constant over the step. scipy's scaling and squaring
-    (Pade 13) is used: on these 40x40 matrices it is several times cheaper than summing the
-    power series (a dozen terms plus a convergence test per term), and it takes a stack.
+    matrix exponential, exact for A and Q constant over the step. The exponential is scaling and
+    squaring with Pade (:mod:`vorcal_link.expm`, the algorithm of scipy.linalg.expm, without
+    importing scipy.linalg), and it takes a stack.
     """
     dt_arr = np.asarray(dt, float)  # a scalar, or one step length per matrix of A
     if dt_arr.ndim and (dt_arr > MAX_VAN_LOAN_S).any():
@@ -259,9 +260,7 @@ def discretize(A: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np
     M[..., :n, n:] = Q
     M[..., n:, n:] = np.swapaxes(A, -1, -2)
     M *= dt_arr[..., None, None]
-    import scipy.linalg  # here: the plotting process imports this module and never discretises
-
-    E = scipy.linalg.expm(M)
+    E = expm(M)
     Phi = np.swapaxes(E[..., n:, n:], -1, -2)
     Qd = Phi @ E[..., :n, n:]
     return Phi, 0.5 * (Qd + np.swapaxes(Qd, -1, -2))

@@ -39,6 +39,7 @@ from .analysis import cal_sigma_deg
 from .config import Scenario
 from .estimator import REACQUIRE_AFTER, ErrorStateFilter, system_matrix_for
 from .filters import DESIGNS, FilterDesign, process_model
+from .innovations import inconsistent
 from .integrity import GnssIntegrity, adopt_reference
 from .smoother import History, Rows, process_key, smooth_together
 
@@ -52,14 +53,11 @@ next INS sample: that keeps the live latency to the compute time."""
 OUTAGE_FACTOR = 2.5
 VALIDITY = calibration.VALIDITY
 """Validity of a profile point and bin: ok; reacquiring (no confirmed position fix: not binned);
-inconsistent (the filter's windowed NIS outside its chi-square bounds); bridged (no laser shot
+inconsistent (the window of its last shots fails innovations.inconsistent: the joint NIS outside
+its chi-square bounds, or more gated components than a consistent filter gives); bridged (no laser shot
 for longer than an outage, the INS carrying the filter); provisional (a GNSS-aided filter's
 point while GNSS is fused and the point is younger than ROLLBACK_S: a spoof detected now would
 replace it; it becomes ok when the window passes with GNSS still consistent)."""
-NIS_WINDOW_P = 0.999
-"""Two-sided probability of the windowed-NIS bounds: a consistent filter is flagged about once
-in a thousand windows."""
-NIS_WINDOW_MIN_SHOTS = 5
 DIVERGED_P = 1e-6
 """Upper-tail probability beyond which the windowed NIS calls a filter divergent (an error, not
 the inconsistent validity): the joint NIS is chi-square, so a consistent filter almost never
@@ -293,7 +291,7 @@ class Track:
     fixes_rejected_noted: int = 0
     confirmed_noted: bool = False
     window_nis: tuple = (0.0, 0, 0)  # joint NIS, its dof and shots over the window at the last shot
-    inconsistent: bool = False  # windowed NIS outside its bounds at the last shot
+    inconsistent: bool = False  # the window failed innovations.inconsistent at the last shot
     reacquiring_spans: list = field(default_factory=list)  # [t0, t1] of VOR samples without a confirmed fix
     reacquiring_open: bool = False
     # the last ROLLBACK_S of profile samples (t, bearing, error, sigma, error - truth), kept
@@ -745,20 +743,10 @@ class Pipeline:
             if rejected.any():
                 names = ", ".join(n for n, r in zip(model.MEASUREMENTS, rejected, strict=True) if r)
                 self._notice(t, "warning", f"{f.name}-state filter gated an outlier ({names})")
-            tr.window_nis = tuple(v[0] for v in f.window.statistic())
-            tr.inconsistent = self._nis_outside(tr)
+            stat = f.window.statistic()
+            tr.window_nis = tuple(v[0] for v in stat)
+            tr.inconsistent = bool(inconsistent(f.window, self.s.filter.gate_probability, stat)[0])
             self._status(tr, t, lat, lon, alt, true_pos)
-
-    @staticmethod
-    def _nis_outside(tr: Track) -> bool:
-        """The joint NIS of the filter's last shots (:mod:`vorcal_link.innovations`) against
-        chi2(dof): outside its two-sided NIS_WINDOW_P bounds?"""
-        nis, dof, shots = tr.window_nis
-        if shots < NIS_WINDOW_MIN_SHOTS or dof == 0:
-            return False
-        lo = kalman.gate_threshold((1 - NIS_WINDOW_P) / 2, dof)  # the (1 - p)/2 quantile of chi2(dof)
-        hi = kalman.gate_threshold((1 + NIS_WINDOW_P) / 2, dof)
-        return not lo <= nis <= hi
 
     def validity(self, tr: Track) -> str:
         """The validity a profile point from this filter gets now (see VALIDITY)."""

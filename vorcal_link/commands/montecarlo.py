@@ -183,7 +183,7 @@ def plot_montecarlo(results: dict[str, dict], path) -> None:
     """The paper's Fig. 8: MC sigma of the calibration error by bearing (x before, o after the
     update) against the covariance sigma (lines: true, dotted: claimed), one panel per filter.
     ``results`` are :func:`plot_inputs`."""
-    fig, axes = report.subplots(len(results), 1, figsize=(9, 3.2 * len(results)), squeeze=False)
+    fig, axes = report.subplots(len(results), 1, figsize=(9, 3.2 * len(results)), squeeze=False, sharex=True)
     for ax, (name, r) in zip(axes[:, 0], results.items(), strict=True):
         x = 360.0 * r["circuits"]
         ax.plot(x, r["cov_true_prior_deg"], "-", color="C0", lw=1, label="covariance, before update")
@@ -201,13 +201,15 @@ def plot_montecarlo(results: dict[str, dict], path) -> None:
         top = 1.3 * max(np.percentile(r["cov_true_prior_deg"], 90), np.nanpercentile(shown, 90))
         ticks, labels = compass_ticks(r["bearing_deg"], x)
         ax.set_xticks(ticks, labels)
-        ax.set(ylabel="sigma (deg)", ylim=(0, top), xlim=(0, max(x[-1], 90.0)), title=title)
+        ax.set(ylabel="sigma (deg)", ylim=(0, top), xlim=(0, max(x[-1], 90.0)))
+        ax.set_title(title, y=1.0)  # a fixed place: matplotlib's search for one costs a quarter of the figure
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, ncol=3, loc="lower left")
+        if ax is axes[0, 0] or lost:  # every panel draws the same series: one legend says it
+            ax.legend(fontsize=7, ncol=3, loc="lower left")
     axes[-1, 0].set_xlabel("aircraft position from the station (bearing)")
     fig.subplots_adjust(left=0.08, right=0.98, top=1 - 0.35 / fig.get_figheight(), bottom=0.5 / fig.get_figheight(),
                         hspace=0.35)  # fixed margins: tight_layout costs more than the plot
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
 
 
 def compass_ticks(bearing_deg: np.ndarray, swept_deg: np.ndarray) -> tuple[np.ndarray, list[str]]:
