@@ -89,3 +89,32 @@ def test_bad_input_is_refused():
     with pytest.raises(ValueError, match="non-finite"):
         exp_m(np.array([[0.0, np.nan], [0.0, 0.0]]))
     assert exp_m(np.zeros((0, 4, 4))).shape == (0, 4, 4)
+
+
+def _expm_long_double(X: np.ndarray) -> np.ndarray:
+    """exp(X) in numpy's long double (64-bit mantissa on x86): Taylor series to 40 terms on
+    X / 2^k with |X / 2^k| < 1/4, squared back k times. A reference some 2000 times finer than
+    double precision, from a different method."""
+    X = np.asarray(X, np.longdouble)
+    k = max(0, int(np.ceil(np.log2(float(np.abs(X).sum(0).max()) / 0.25))))
+    Y = X / np.longdouble(2) ** k
+    out = term = np.eye(len(X), dtype=np.longdouble)
+    for j in range(1, 40):
+        term = term @ Y / j
+        out = out + term
+    for _ in range(k):
+        out = out @ out
+    return out
+
+
+@pytest.mark.skipif(np.finfo(np.longdouble).eps > 1e-18, reason="long double is double here")
+@pytest.mark.parametrize("dt", [1.0, 30.0, 56.25, 4 * 3600.0])
+def test_discretised_phi_against_a_long_double_reference(dt):
+    """Phi = exp(A dt) of the INS model over short and long steps (56.25 s: the longest taken
+    in one piece; 4 h: halved to it and doubled back, where the vertical channel grows Phi to
+    5e10), normwise against the long-double exponential of the 20 x 20 A alone."""
+    S = config.load()
+    A = model.system_matrix(np.radians(60), 0.0, 0.0, 0.0, 0.0, S, "full")
+    Phi, _ = model.discretize(A, model.process_noise_intensity(S), dt)
+    ref = _expm_long_double(A * dt).astype(float)
+    assert np.abs(Phi - ref).max() <= 1e-12 * np.abs(ref).max()

@@ -533,13 +533,19 @@ def test_outage_is_bridged_and_accuracy_recovers(sensor_runs):
 
 
 def test_divergence_raises_a_visible_error(sensor_runs):
-    gw, events, _ = sensor_runs["divergence"]
-    st = gw.pipeline.tracks["20"].status
-    # the window's joint NIS per degree of freedom, far past its chi-square bound (2.0 at 30 dof)
-    assert st.diverged and st.nis > 2.5
-    errors = [e for e in events if e["type"] == "notice" and e["level"] == "error"]
-    assert any("20-state filter looks divergent" in e["text"] for e in errors)
-    assert not sensor_runs["clean"][0].pipeline.tracks["20"].status.diverged
+    """A filter told the range-finder is ten times better than it is: an error notice, and its
+    status says diverged at most shots from then on. It shows in the window's joint NIS (far past
+    its chi-square bound, 2.0 per dof at 30 dof) or, where the gate keeps the shots out, in how
+    many of them it gates; which one fires shot by shot depends on which shots the gate takes."""
+    _, events, _ = sensor_runs["divergence"]
+    errors = [e for e in events if e["type"] == "notice" and e["level"] == "error"
+              and "20-state filter looks divergent" in e["text"]]
+    assert errors
+    after = [e for e in events if e["type"] == "filter_status" and e["filter"] == "20" and e["t"] >= errors[0]["t"]]
+    assert sum(e["diverged"] for e in after) >= 0.7 * len(after)
+    assert max(e["nis"] for e in after) > 2.5
+    _, clean_events, _ = sensor_runs["clean"]
+    assert not any(e["diverged"] for e in clean_events if e["type"] == "filter_status")
 
 
 # ---------------------------------------------------------------------------------------------

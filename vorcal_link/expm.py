@@ -94,7 +94,11 @@ def _expm_chunk(A: np.ndarray) -> np.ndarray:
     for m in (7, 9):
         if max(d6, d8) < THETA[m] and _ell(A, m) == 0:
             return _pade(A, powers, m)
-    eta = min(max(d6, d8), max(d8, (n4 * n6) ** 0.1))  # |A^10| <= |A^4| |A^6|
+    # order 13: the exact d8 and d10 (two more products) choose the least scaling, and every
+    # halving saved is a squaring that does not amplify rounding
+    d8 = float(_norm1(A4 @ A4).max()) ** (1 / 8)
+    d10 = float(_norm1(A4 @ A6).max()) ** (1 / 10)
+    eta = min(max(d6, d8), max(d8, d10))
     s = max(int(np.ceil(np.log2(eta / THETA[13]))), 0) if eta > 0 else 0
     s += _ell(A / 2.0**s, 13)
     h = 2.0**-s  # a power of two: scaling the powers by h^k is exact

@@ -236,10 +236,13 @@ MAX_VAN_LOAN_S = 60.0
 def discretize(A: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Transition matrix Phi and discrete process noise Qd over ``dt`` by Van Loan's method.
 
-    expm([[-A, Q], [0, A^T]] dt) = [[., Phi^-1 Qd], [0, Phi^T]], so Phi and Qd come from one
-    matrix exponential, exact for A and Q constant over the step. The exponential is scaling and
-    squaring with Pade (:mod:`vorcal_link.expm`, the algorithm of scipy.linalg.expm, without
-    importing scipy.linalg), and it takes a stack.
+    expm([[-A^T, 0], [Q, A]] dt) = [[., 0], [(Phi^-1 Qd)^T, Phi]], so Phi and Qd come from one
+    matrix exponential, exact for A and Q constant over the step. This is the transpose of the
+    usual [[-A, Q], [0, A^T]]: the same exponential, but its rounding lands less on Phi, where
+    the -A block grows like exp(dt / T) (the 5 s baro state): against a long-double reference
+    Phi over 30 s is good to 8e-12 instead of 2e-10 (tests/test_expm.py). The exponential is
+    scaling and squaring with Pade (:mod:`vorcal_link.expm`, scipy.linalg.expm's algorithm,
+    without importing scipy.linalg), and it takes a stack.
     """
     dt_arr = np.asarray(dt, float)  # a scalar, or one step length per matrix of A
     if dt_arr.ndim and (dt_arr > MAX_VAN_LOAN_S).any():
@@ -256,13 +259,13 @@ def discretize(A: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np
     n = A.shape[-1]
     Q = np.broadcast_to(Q, A.shape)
     M = np.zeros(A.shape[:-2] + (2 * n, 2 * n))
-    M[..., :n, :n] = -A
-    M[..., :n, n:] = Q
-    M[..., n:, n:] = np.swapaxes(A, -1, -2)
+    M[..., :n, :n] = -np.swapaxes(A, -1, -2)
+    M[..., n:, :n] = np.swapaxes(Q, -1, -2)  # Q^T: the transposed form, for any Q
+    M[..., n:, n:] = A
     M *= dt_arr[..., None, None]
     E = expm(M)
-    Phi = np.swapaxes(E[..., n:, n:], -1, -2)
-    Qd = Phi @ E[..., :n, n:]
+    Phi = E[..., n:, n:]
+    Qd = Phi @ np.swapaxes(E[..., n:, :n], -1, -2)
     return Phi, 0.5 * (Qd + np.swapaxes(Qd, -1, -2))
 
 

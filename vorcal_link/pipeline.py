@@ -39,7 +39,7 @@ from .analysis import cal_sigma_deg
 from .config import Scenario
 from .estimator import REACQUIRE_AFTER, ErrorStateFilter, system_matrix_for
 from .filters import DESIGNS, FilterDesign, process_model
-from .innovations import inconsistent
+from .innovations import gated_tail, inconsistent
 from .integrity import GnssIntegrity, adopt_reference
 from .smoother import History, Rows, process_key, smooth_together
 
@@ -59,9 +59,10 @@ for longer than an outage, the INS carrying the filter); provisional (a GNSS-aid
 point while GNSS is fused and the point is younger than ROLLBACK_S: a spoof detected now would
 replace it; it becomes ok when the window passes with GNSS still consistent)."""
 DIVERGED_P = 1e-6
-"""Upper-tail probability beyond which the windowed NIS calls a filter divergent (an error, not
-the inconsistent validity): the joint NIS is chi-square, so a consistent filter almost never
-gets there, while one that believes a sensor far better than it is does within a few shots."""
+"""Upper-tail probability beyond which the windowed NIS, or the count of its components the gate
+rejected, calls a filter divergent (an error, not the inconsistent validity): a consistent filter
+almost never gets there, while one that believes a sensor far better than it is does within a
+few shots (its NIS if the gate lets the shots in, its gated count if it does not)."""
 
 MAX_INS_GAP_S = 10.0
 """Longest stretch without an INS position that a propagation step may interpolate across. Over
@@ -912,8 +913,10 @@ class Pipeline:
             e = np.array([(clat[0] - true_pos[0]) * (m + alt), (clon[0] - true_pos[1]) * (n + alt) * math.cos(lat)])
             true_err = float(np.hypot(*e))
             nees = float(e @ np.linalg.solve(P[:2, :2], e))
-        diverged = not bool(f.is_positive_definite()[0]) or (
-            dof >= 15 and nis_sum > kalman.gate_threshold(1.0 - DIVERGED_P, dof))
+        gated, tested = (int(v[0]) for v in f.window.gated_count())
+        too_large = dof >= 15 and nis_sum > kalman.gate_threshold(1.0 - DIVERGED_P, dof)
+        too_often_gated = gated > 1 and gated_tail(gated, tested, self.s.filter.gate_probability) < DIVERGED_P
+        diverged = not bool(f.is_positive_definite()[0]) or too_large or too_often_gated
         tr.status = FilterStatus(
             t=t, filter=f.name, sigma_cal_deg=float(cal_sigma_deg(P[:2, :2], bearing, rng)),
             sigma_north_m=float(math.sqrt(max(P[0, 0], 0))), sigma_east_m=float(math.sqrt(max(P[1, 1], 0))),
@@ -925,8 +928,9 @@ class Pipeline:
         self.events.append(tr.status.event())
         if diverged and not tr.diverged_noted:
             tr.diverged_noted = True
-            self._notice(t, "error", f"{f.name}-state filter looks divergent (covariance not positive "
-                                     f"definite or innovations {nis_sum / max(dof, 1):.1f}x too large)")
+            why = (f"{gated} of its last {tested} measurement components failed the gate" if too_often_gated
+                   else f"covariance not positive definite or innovations {nis_sum / max(dof, 1):.1f}x too large")
+            self._notice(t, "error", f"{f.name}-state filter looks divergent ({why})")
 
     def _process_vor(self, batch: list[tuple[float, float]]) -> None:
         """VOR samples between two filter instants share one estimate per filter: take that
