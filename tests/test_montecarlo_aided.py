@@ -55,8 +55,11 @@ def test_linear_mc_agrees_with_covariance(gnss):
     assert r.gated.sum() <= expected + 4 * np.sqrt(expected) + 3, (r.gated.sum(), expected)
     np.testing.assert_allclose(r.cov_claimed_post_deg, r.cov_true_post_deg, rtol=0.15)
     check(r, "true", 1.0)
-    lo, hi = r.nees_bounds("pos_post")
-    assert r.fraction_inside("pos_post") >= 0.95, (lo, hi)
+    # every epoch's run-average NEES inside its band, Bonferroni over the epochs as in check();
+    # ">= 95 % inside the 99 % band" allowed none of 19 epochs out, which a consistent filter
+    # fails about one seed in six
+    p = 1 - 0.01 / len(r.epochs)
+    assert r.nees_inside("pos_post", p).all(), (r.nees_bounds("pos_post", p), r.mean_nees("pos_post"))
 
 
 def test_nonlinear_mc_agrees_with_covariance_with_target_and_gnss():
