@@ -79,11 +79,13 @@ def _serve(jobs, parent_end, preload: tuple[str, ...]) -> None:
         except Exception:  # noqa: BLE001, S112 - a job that needs it fails and says so
             continue
     drawers = _Drawers(_cores())
+    ahead: bytes | None = None  # a message read to see whether another job waits
     while True:
         try:
-            message = jobs.recv_bytes()
+            message = jobs.recv_bytes() if ahead is None else ahead
         except (EOFError, OSError):
             return  # the parent is gone
+        ahead = None
         try:
             job = pickle.loads(message)
         except Exception as exc:  # noqa: BLE001 - e.g. a plot function that cannot be imported here
@@ -92,7 +94,22 @@ def _serve(jobs, parent_end, preload: tuple[str, ...]) -> None:
         if job is None:
             jobs.send(drawers.finish())
             return
-        drawers.draw(*job, more_waiting=jobs.poll(0))
+        # another job waiting is worth a child; the end-of-jobs message is not (a lone figure,
+        # the Monte Carlo's, is drawn here: a child pays 15-30 % more for its copied pages)
+        if jobs.poll(0):
+            try:
+                ahead = jobs.recv_bytes()
+            except (EOFError, OSError):
+                ahead = None
+        drawers.draw(*job, more_waiting=ahead is not None and not _is_end(ahead))
+
+
+def _is_end(message: bytes) -> bool:
+    """Is this the parent's end-of-jobs message (None)?"""
+    try:
+        return pickle.loads(message) is None
+    except Exception:  # noqa: BLE001 - a job that cannot be read is a job: the loop reports it
+        return False
 
 
 def _cores() -> int:
