@@ -18,7 +18,15 @@ import numpy as np
 
 from . import kalman, model
 from .config import Scenario
-from .filters import FilterDesign, filter_indices, gain_mask, measurement_model, process_constants, process_model
+from .filters import (
+    FilterDesign,
+    filter_indices,
+    gain_mask,
+    measurement_constants,
+    measurement_model,
+    process_constants,
+    process_model,
+)
 from .innovations import InnovationWindow
 from .measurements import MeasurementModel, Nav, TargetSight
 
@@ -75,6 +83,7 @@ class ErrorStateFilter:
         self.P = np.broadcast_to(P0, (runs, self.n, self.n)).copy()
         self.mask = gain_mask(s, design)
         self.process = process_constants(s, design)
+        self.rows = measurement_constants(s, design)
         self.threshold = kalman.gate_threshold(s.filter.gate_probability)
         self.iterations = iterations
         self.station = model.Station.from_scenario(s)
@@ -179,7 +188,7 @@ class ErrorStateFilter:
                   v_n=nav.v_n, v_e=nav.v_e)
         x_full = np.zeros((self.runs, self.space.n))
         x_full[:, self.index] = self.x
-        D, R = measurement_model(self.s, self.design, mm.jacobian(x_full, nav), mm.covariance(nav))
+        D, R = measurement_model(self.s, self.design, mm.jacobian(x_full, nav), mm.covariance(nav), self.rows)
         y = np.where(avail, mm.residual(z, mm.evaluate(x_full, nav)), 0.0)
         _, S = kalman.gain(self.P, D, R)
         d2 = y**2 / np.diagonal(S, axis1=-2, axis2=-1)
@@ -221,7 +230,7 @@ class ErrorStateFilter:
         z = np.asarray(z, float).reshape(self.runs, 3)
         if not self.design.uses_kind("laser"):
             return np.zeros((self.runs, 3), bool)
-        lat, lon, alt = (np.broadcast_to(np.asarray(a, float), (self.runs,)) for a in (lat, lon, alt))
+        lat, lon, alt = (self._per_run(a) for a in (lat, lon, alt))
         nav = Nav(lat, lon, alt)
         avail = np.ones((self.runs, 3), bool) if available is None else np.asarray(available, bool)
         avail = avail.reshape(self.runs, 3)
@@ -246,7 +255,7 @@ class ErrorStateFilter:
             x_full[:, self.index] = x_i
             # D at the corrected position: the Jacobian of h about the current estimate
             z_hat, D_full = sight.linearise(x_full, nav)
-            D, R = measurement_model(self.s, self.design, D_full, R_shot)
+            D, R = measurement_model(self.s, self.design, D_full, R_shot, self.rows)
             y = sight.residual(z, z_hat) + np.einsum("rij,rj->ri", D, x_i - x_prior)
             if it == 0:
                 K0, S = kalman.gain(P_prior, D, R)
@@ -283,6 +292,11 @@ class ErrorStateFilter:
         self.stats.last_nis = nis.sum(axis=-1)
         return accept
 
+    def _per_run(self, a) -> np.ndarray:
+        """``a`` as a float array (runs,): a view of it when it is one already."""
+        a = np.asarray(a, float)
+        return a if a.shape == (self.runs,) else np.broadcast_to(a, (self.runs,))
+
     def _confirm(self, sight: TargetSight, z: np.ndarray, nav: Nav, avail: np.ndarray) -> None:
         """Test the shot against an unconfirmed fix: y^T S^-1 y ~ chi2(k) over its k measured
         components, on the prior. Agreeing shots count towards :data:`CONFIRM_SHOTS`; a
@@ -292,7 +306,7 @@ class ErrorStateFilter:
         x_full[:, self.index] = self.x
         z_hat, D_full = sight.linearise(x_full, nav)
         y = sight.residual(z, z_hat)
-        D, R = measurement_model(self.s, self.design, D_full, sight.covariance(nav))
+        D, R = measurement_model(self.s, self.design, D_full, sight.covariance(nav), self.rows)
         S = D @ self.P @ np.swapaxes(D, -1, -2) + R
         # components not measured: unit variance and zero innovation, so they add nothing
         off = ~avail

@@ -371,19 +371,34 @@ def process_model(s: Scenario, design: FilterDesign, A: np.ndarray, dt: float,
     return model.discretize(A_kk, Qc_f, dt)
 
 
+@dataclass(frozen=True)
+class MeasurementConstants:
+    """What :func:`measurement_model` needs from a design besides D and R: computed once per
+    filter, not once per update."""
+
+    keep: np.ndarray  # model indices the filter carries
+    dropped: np.ndarray  # model indices turned into measurement noise
+    var: np.ndarray  # their variance (times the design's noise_scale)
+
+
+def measurement_constants(s: Scenario, design: FilterDesign) -> MeasurementConstants:
+    return MeasurementConstants(filter_indices(s, design), dropped_indices(s, design), added_noise(s, design)[1])
+
+
 def measurement_model(s: Scenario, design: FilterDesign, D_full: np.ndarray,
-                      R: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      R: np.ndarray | None = None,
+                      const: MeasurementConstants | None = None) -> tuple[np.ndarray, np.ndarray]:
     """D (..., m, n) and R (..., m, m) of ``design`` from the model's D_full (..., m, n_model)
     and R (default the laser's, Table 2): dropped states that enter the measurements (altitude
-    and range errors, a dropped bias) become measurement noise D_d diag(sigma^2) D_d^T."""
+    and range errors, a dropped bias) become measurement noise D_d diag(sigma^2) D_d^T.
+    ``const`` is :func:`measurement_constants`, for callers that update many times."""
     if R is None:
         R = model.measurement_noise(s)
     R = np.broadcast_to(R, D_full.shape[:-2] + R.shape[-2:])
-    k = filter_indices(s, design)
+    k = filter_indices(s, design) if const is None else const.keep
     if len(k) == D_full.shape[-1]:
         return D_full, R
-    d = dropped_indices(s, design)
-    _, var = added_noise(s, design)
+    d, var = (dropped_indices(s, design), added_noise(s, design)[1]) if const is None else (const.dropped, const.var)
     D_d = D_full[..., :, d]
     return D_full[..., :, k], R + D_d @ (var[:, None] * np.swapaxes(D_d, -1, -2))
 
