@@ -36,6 +36,11 @@ the run-average of a consistent filter satisfies N NEES_bar ~ chi2(N dof), which
 
 from __future__ import annotations
 
+import os
+import pickle
+import signal
+import sys
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -470,14 +475,17 @@ def _setup(s: Scenario, designs: list[FilterDesign], kind: str) -> tuple[_Setup,
 
 def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = None,
                    designs: list[FilterDesign] | None = None, rng: np.random.Generator | None = None,
-                   progress: Progress | None = None, sampling: str = "epochs") -> dict[str, McResult]:
+                   progress: Progress | None = None, sampling: str = "epochs",
+                   parallel: bool = True) -> dict[str, McResult]:
     """Monte Carlo of ``runs`` (default ``sim.runs``) sorties for each design (default all).
 
     ``truth`` is ``linear`` (fixed gains on the linear error model, as the paper's DARE) or
     ``nonlinear`` (the live EKF on a mechanised INS and simulated sensors); default
     ``truth.ins``. All designs see the same draws. ``rng`` defaults to
     ``np.random.default_rng(sim.seed)``; ``progress(fraction, what)`` is called as work is done.
-    ``sampling`` chooses how the linear truth is drawn (see :func:`linear_sortie`).
+    ``sampling`` chooses how the linear truth is drawn (see :func:`linear_sortie`). ``parallel``
+    lets a chunk of runs be filtered in a forked process (Linux, one thread) while this one goes
+    on; the results are the same either way (tests/test_montecarlo.py).
     """
     runs = s.sim.runs if runs is None else int(runs)
     kind = truth or s.truth.ins
@@ -501,8 +509,47 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
     def tick(what: str, part: float = 1.0) -> None:
         report(min((done + part) / units, 1.0), what)
 
-    for a, b in chunks:
+    def filter_chunk(a: int, b: int, x, y, data, ticks: bool) -> list[ChunkStats]:
+        """Every design over runs a..b of the drawn truth: the statistics of those rows."""
+        nonlocal done
+        out = []
+        for d in designs:
+            f = setup.filters[d.name]
+            if ticks:
+                tick(f"runs {a + 1}-{b}: {d.name}-state filter", 0.0)
+            S = f["S"]
+            square = S.shape[0] == S.shape[1] and np.array_equal(S, np.eye(len(S)))
+            truth_f = x if square else x @ S.T  # (runs, M, n) truth on the filter's states
+            if kind == "linear":
+                lr = linear_filter(y, f["Phi"], f["Qd"], f["D"], f["R"], f["P_prior"], f["gains"], threshold,
+                                   f["mask"], f["available"])
+                out.append(chunk_stats(a, truth_f - lr.x_prior, truth_f - lr.x_post, f["P_prior"], f["P_post"],
+                                       ~lr.accepted, lr.own))
+            else:
+                what = f"runs {a + 1}-{b}: {d.name}-state filter"
+                progress_m = partial(lambda m, w: tick(w, m / M), w=what) if ticks else None
+                xp, xq, Pp, Pq, ok = nonlinear_filter(s, d, data, f["Phi"], f["Qd"], progress_m)
+                out.append(chunk_stats(a, truth_f - xp, truth_f - xq, Pp, Pq, ~ok))
+            if ticks:
+                done += 1
+        return out
+
+    # Each chunk's truth is drawn here, in order, so the draws do not depend on how the work is
+    # shared; a chunk's filters may then run in a forked process while this one draws and
+    # filters the next (the filters take most of the time, and a Monte Carlo has a core to spare).
+    background: tuple[int, _Forked] | None = None
+
+    def collect() -> None:
+        nonlocal background, done
+        if background is not None:
+            for name, st in zip((d.name for d in designs), background[1].result(), strict=True):
+                acc[name].put(st)
+            done += len(designs)
+            background = None
+
+    for i, (a, b) in enumerate(chunks):
         tick(f"runs {a + 1}-{b}: truth", 0.0)
+        data = y = None
         if kind == "linear":
             x, y = linear_sortie(s, setup.traj, setup.epochs, b - a, rng, sampling, setup.truth,
                                  setup.truth_transitions)
@@ -511,25 +558,88 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
             assert np.array_equal(sortie_epochs(data), setup.epochs), "sortie and analysis schedules differ"
             x = data.x_true[:, setup.epochs]
         done += 1
-        for d in designs:
-            f = setup.filters[d.name]
-            tick(f"runs {a + 1}-{b}: {d.name}-state filter", 0.0)
-            S = f["S"]
-            square = S.shape[0] == S.shape[1] and np.array_equal(S, np.eye(len(S)))
-            truth_f = x if square else x @ S.T  # (runs, M, n) truth on the filter's states
-            if kind == "linear":
-                lr = linear_filter(y, f["Phi"], f["Qd"], f["D"], f["R"], f["P_prior"], f["gains"], threshold,
-                                   f["mask"], f["available"])
-                acc[d.name].add(a, truth_f - lr.x_prior, truth_f - lr.x_post, f["P_prior"], f["P_post"],
-                                ~lr.accepted, lr.own)
-            else:
-                what = f"runs {a + 1}-{b}: {d.name}-state filter"
-                xp, xq, Pp, Pq, ok = nonlinear_filter(s, d, data, f["Phi"], f["Qd"],
-                                                      partial(lambda m, w: tick(w, m / M), w=what))
-                acc[d.name].add(a, truth_f - xp, truth_f - xq, Pp, Pq, ~ok)
-            done += 1
+        if parallel and background is None and i < len(chunks) - 1 and _Forked.available():
+            background = (i, _Forked(partial(filter_chunk, a, b, x, y, data, False)))
+            continue
+        for name, st in zip((d.name for d in designs), filter_chunk(a, b, x, y, data, True), strict=True):
+            acc[name].put(st)
+        collect()
+    collect()
     tick("done", 0.0)
     return {d.name: acc[d.name].result(d.name, kind, setup, cov[d.name]) for d in designs}
+
+
+@dataclass
+class ChunkStats:
+    """What the Monte Carlo keeps of one filter over one chunk of runs (start..): the position
+    errors, the NEES and the gated components per epoch."""
+
+    start: int
+    e: dict[str, np.ndarray]  # prior, post: (runs, M, 2)
+    nees: dict[str, np.ndarray]  # pos_prior, ..., full_post: (runs, M)
+    gated: np.ndarray  # (M, m), summed over the runs
+
+
+def chunk_stats(start: int, e_prior, e_post, P_prior, P_post, rejected, own=None) -> ChunkStats:
+    """Errors e (runs, M, n) of runs start.. with covariance P shared (M, n, n) or per run
+    (runs, M, n, n); ``own[m]`` = (runs, P_prior, P_post) overrides the shared one at epoch m."""
+    e, ne = {}, {}
+    for w, err, P in (("prior", e_prior, P_prior), ("post", e_post, P_post)):
+        e[w] = err[..., :2]
+        ne[f"pos_{w}"] = nees(err[..., :2], P[..., :2, :2])
+        ne[f"full_{w}"] = nees(err, P)
+    _own_nees(ne, e_prior, e_post, own or [])
+    return ChunkStats(start, e, ne, rejected.sum(axis=0))
+
+
+def _own_nees(ne: dict[str, np.ndarray], e_prior, e_post, own) -> None:
+    """NEES of the runs with their own covariance: every (run, epoch) of them in one batch."""
+    at = [m for m, (idx, _, _) in enumerate(own) if idx.size]
+    if not at:
+        return
+    run = np.concatenate([own[m][0] for m in at])
+    epoch = np.concatenate([np.full(own[m][0].size, m) for m in at])
+    for w, e, j in (("prior", e_prior, 1), ("post", e_post, 2)):
+        P = np.concatenate([own[m][j] for m in at])
+        err = e[run, epoch]
+        ne[f"pos_{w}"][run, epoch] = nees(err[:, :2], P[:, :2, :2])
+        ne[f"full_{w}"][run, epoch] = nees(err, P)
+
+
+class _Forked:
+    """``fn()`` computed in a forked child and handed back through a pipe. The child ignores
+    Ctrl-C (the parent handles it) and leaves by _exit, touching nothing of the parent's; if it
+    fails, :meth:`result` computes ``fn()`` here instead, so a failure costs only time."""
+
+    def __init__(self, fn: Callable[[], object]):
+        self.fn = fn
+        read, write = os.pipe()
+        self.pid = os.fork()
+        if self.pid == 0:
+            code = 1
+            try:
+                os.close(read)
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+                with os.fdopen(write, "wb") as pipe:
+                    pipe.write(pickle.dumps(fn(), protocol=pickle.HIGHEST_PROTOCOL))
+                code = 0
+            finally:
+                os._exit(code)
+        os.close(write)
+        self.read = read
+
+    @staticmethod
+    def available() -> bool:
+        """A fork is safe here: Linux, and no other thread that a fork would leave half-copied."""
+        return sys.platform.startswith("linux") and threading.active_count() == 1
+
+    def result(self):
+        with os.fdopen(self.read, "rb") as pipe:
+            data = pipe.read()
+        _, status = os.waitpid(self.pid, 0)
+        if os.waitstatus_to_exitcode(status) != 0 or not data:
+            return self.fn()
+        return pickle.loads(data)
 
 
 class _Accumulator:
@@ -541,29 +651,14 @@ class _Accumulator:
         self.nees = {f"{a}_{w}": np.empty((runs, M)) for a in ("pos", "full") for w in ("prior", "post")}
         self.gated = np.zeros((M, m), int)
 
-    def add(self, start: int, e_prior, e_post, P_prior, P_post, rejected, own=None) -> None:
-        """Errors e (runs, M, n) of runs start.. with covariance P shared (M, n, n) or per run
-        (runs, M, n, n); ``own[m]`` = (runs, P_prior, P_post) overrides the shared one at epoch m."""
-        rows = slice(start, start + e_prior.shape[0])
-        for w, e, P in (("prior", e_prior, P_prior), ("post", e_post, P_post)):
-            self.e[w][rows] = e[..., :2]
-            self.nees[f"pos_{w}"][rows] = nees(e[..., :2], P[..., :2, :2])
-            self.nees[f"full_{w}"][rows] = nees(e, P)
-        self._add_own(start, e_prior, e_post, own or [])
-        self.gated += rejected.sum(axis=0)
-
-    def _add_own(self, start: int, e_prior, e_post, own) -> None:
-        """NEES of the runs with their own covariance: every (run, epoch) of them in one batch."""
-        at = [m for m, (idx, _, _) in enumerate(own) if idx.size]
-        if not at:
-            return
-        run = np.concatenate([own[m][0] for m in at])
-        epoch = np.concatenate([np.full(own[m][0].size, m) for m in at])
-        for w, e, j in (("prior", e_prior, 1), ("post", e_post, 2)):
-            P = np.concatenate([own[m][j] for m in at])
-            err = e[run, epoch]
-            self.nees[f"pos_{w}"][start + run, epoch] = nees(err[:, :2], P[:, :2, :2])
-            self.nees[f"full_{w}"][start + run, epoch] = nees(err, P)
+    def put(self, st: ChunkStats) -> None:
+        """Rows of the runs one chunk filtered."""
+        rows = slice(st.start, st.start + len(st.e["prior"]))
+        for w in ("prior", "post"):
+            self.e[w][rows] = st.e[w]
+        for key, v in st.nees.items():
+            self.nees[key][rows] = v
+        self.gated += st.gated
 
     def result(self, name: str, kind: str, st: _Setup, r: FilterResult) -> McResult:
         k = st.epochs

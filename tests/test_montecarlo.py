@@ -271,3 +271,34 @@ def test_command_writes_csv_png_and_json(tmp_path, capsys):
     assert (tmp_path / "montecarlo_10.csv").read_text().startswith("t_s,bearing_deg,circuits,mc_mean_prior_deg")
     assert (tmp_path / "montecarlo.png").stat().st_size > 10_000
     assert cli.main(["montecarlo", "--runs", "1"]) == 2
+
+
+@pytest.mark.parametrize("truth", ["linear", "nonlinear"])
+def test_chunks_filtered_in_a_forked_process_give_the_same_results(monkeypatch, truth):
+    """Chunks of runs filtered in a forked process, or all here: the same arrays, bit for bit
+    (the draws are made here, in order, either way). Small chunks so that three of them, one
+    forked, fit a short run; a run that gates gets its own covariance in either case."""
+    if not mc._Forked.available():
+        pytest.skip("this process runs threads: the Monte Carlo does not fork here")
+    forks = []
+    real = mc._Forked
+
+    class Spy(real):
+        def __init__(self, fn):
+            forks.append(1)
+            super().__init__(fn)
+
+    monkeypatch.setattr(mc, "CHUNK_RUNS", 20)
+    monkeypatch.setattr(mc, "_Forked", Spy)
+    # a 0.99 gate: runs that gate (and so carry their own covariance) in every chunk
+    s = Scenario().replace(**{"orbit.circuits": 1.0, "sim.seed": 3, "filter.gate_probability": 0.99})
+    runs = 50 if truth == "linear" else 41
+    here = mc.run_montecarlo(s, runs, truth, parallel=False)
+    assert not forks
+    forked = mc.run_montecarlo(s, runs, truth, parallel=True)
+    assert forks == [1]  # chunks 0-20 forked, 20-40 and the last here
+    assert all(r.gated.sum() > 0 for r in here.values())
+    for name, r in here.items():
+        q = forked[name]
+        for field in ("err_prior_deg", "err_post_deg", "pos_err_post_m", "nees_full_prior", "nees_full_post", "gated"):
+            np.testing.assert_array_equal(getattr(q, field), getattr(r, field), err_msg=f"{name} {field}")
