@@ -44,8 +44,7 @@ def test_runs_with_their_own_covariance_batched_equal_epoch_by_epoch():
         idx = np.sort(rng.choice(runs, size=m, replace=False))  # none at epoch 0, more later
         own.append((idx, covariances(rng, (m,), n), covariances(rng, (m,), n)))
     P_shared = covariances(rng, (M,), n)
-    acc = mc._Accumulator(runs, M, n)
-    acc.add(0, e_prior, e_post, P_shared, P_shared, np.zeros((runs, M, 3), bool), own)
+    acc = mc.chunk_stats(0, e_prior, e_post, P_shared, P_shared, np.zeros((runs, M, 3), bool), own)
     for m, (idx, Pp, Pq) in enumerate(own):
         for r in range(runs):
             j = np.flatnonzero(idx == r)
