@@ -630,8 +630,12 @@ class _Forked:
 
     @staticmethod
     def available() -> bool:
-        """A fork is safe here: Linux, and no other thread that a fork would leave half-copied."""
-        return sys.platform.startswith("linux") and threading.active_count() == 1
+        """A fork is safe and useful here: Linux, no other thread that a fork would leave
+        half-copied, and not a worker of a process pool already sharing the cores (vorcal paper's)."""
+        import multiprocessing
+
+        return (sys.platform.startswith("linux") and threading.active_count() == 1
+                and multiprocessing.parent_process() is None)
 
     def result(self):
         with os.fdopen(self.read, "rb") as pipe:
