@@ -567,18 +567,19 @@ def _freeze_startup() -> None:
 
 
 def warm_up(pipeline: Pipeline) -> None:
-    """One throwaway discretisation, and three throwaway laser shots (a fix, its confirmation,
-    an update) through a copy of each filter with the integrity window's statistic: the first
-    real shot then finds scipy.linalg imported, numpy's and our code paths warm and the gates'
+    """One throwaway step of the pipeline's own discretisation (an orbit's kinematics, so the
+    matrix exponential takes the branch the real steps take), and three throwaway laser shots (a
+    fix, its confirmation, an update) through a copy of each filter with the integrity window's
+    statistic: the first real shot then finds numpy's and our code paths warm and the gates'
     chi-square quantiles cached, instead of paying for them while the aircraft waits for its
     first profile point. The pipeline itself is untouched."""
     import copy
 
-    from . import model
+    from .estimator import system_matrix_for
     from .measurements import expected_measurement
 
-    n = model.N
-    model.discretize(np.zeros((n, n)), np.zeros((n, n)), 1.0)  # it imports scipy.linalg: 0.3 s
+    st = pipeline.station
+    pipeline._discretise(system_matrix_for(pipeline.s, st.lat, 60.0, 0.0, 0.0, 0.35), pipeline.s.filter.step_s)
     for tr in pipeline.tracks.values():
         f = copy.deepcopy(tr.filt)
         st = f.station
