@@ -320,10 +320,16 @@ def exp_sensors(fractions: list[float], seeds: tuple[int, ...] = (1, 2, 3, 4, 5)
         sim_tlog(path)
         for sigma in (0.5, 1.0, 2.0):
             gw, ev = file_gateway(path, scenario(**{"sensors.range_sigma_m": sigma}))
-            st = gw.pipeline.tracks["20"].status
+            names = list(gw.pipeline.tracks)
+            status = {n: [e for e in ev if e["type"] == "filter_status" and e["filter"] == n] for n in names}
+            div = "/".join(f"{sum(e['diverged'] for e in status[n])}" for n in names)
+            nis = "/".join(f"{max(e['nis'] for e in status[n] if e['nis'] == e['nis']):.2f}" for n in names)
+            tables = gw.pipeline.profile_tables()
+            bad = "/".join(str(int((tables[n]["validity"] == "inconsistent").sum())) for n in names)
             errs = sum(1 for e in ev if e["type"] == "notice" and e["level"] == "error")
             out.append(row("sensors", f"filter told range σ = {sigma:g} m, the sim's is 5 m (divergence check)",
-                           "1 sortie", f"diverged {st.diverged}, NIS/dof {st.nis:.2f}, error notices {errs}",
+                           "1 sortie", f"{'/'.join(names)}-state: statuses diverged {div} of {len(status[names[0]])}, "
+                           f"largest joint NIS/dof {nis}, bins left out as inconsistent {bad}, error notices {errs}",
                            f"vorcal process x.tlog --set sensors.range_sigma_m={sigma:g}"))
     return out
 
