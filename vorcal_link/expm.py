@@ -108,7 +108,8 @@ def _expm_chunk(A: np.ndarray) -> np.ndarray:
     return E
 
 
-CHUNK = 64  # matrices per batch: 64 of 40 x 40 stay in cache (the nominal sortie's 1110 steps: 0.09 s, 0.16 s as one stack)
+# matrices per batch: 64 of 40 x 40 stay in cache (the nominal sortie's 1110 steps: 0.09 s, 0.16 s as one stack)
+CHUNK = 64
 
 
 def expm(A: np.ndarray) -> np.ndarray:
