@@ -297,3 +297,10 @@ def test_divergence_check_finds_a_covariance_that_is_not_positive_definite():
     f.P[1, 0, 0] = -1.0
     f.P[2, 3, 3] = np.nan
     assert f.is_positive_definite().tolist() == [True, False, False]
+
+
+def test_written_out_cross_product_is_numpys_bit_for_bit():
+    rng = np.random.default_rng(7)
+    for a_shape, b_shape in (((3,), (3,)), ((5, 3), (5, 3)), ((5, 3), (3,)), ((2, 4, 3), (4, 3))):
+        a, b = rng.standard_normal(a_shape), rng.standard_normal(b_shape)
+        assert np.array_equal(model._cross(a, b), np.cross(a, b))

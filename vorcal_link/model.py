@@ -310,13 +310,22 @@ def targets(s: Scenario) -> list[Station]:
     return out
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis, written out: the same products and differences as np.cross
+    (bit for bit), without its checks and moves of axes, which cost more than the arithmetic on
+    the one-run arrays of the live laser update."""
+    a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2]
+    b1, b2, b3 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], axis=-1)
+
+
 def _rotate_small(eps: np.ndarray, u: np.ndarray) -> np.ndarray:
     """exp(-[eps x]) u by Rodrigues' formula, exact for any rotation size."""
     angle = np.linalg.norm(eps, axis=-1, keepdims=True)
     safe = np.where(angle > 0, angle, 1.0)
     k = eps / safe
     c, s_ = np.cos(angle), np.sin(angle)
-    kxu = np.cross(k, u)
+    kxu = _cross(k, u)
     kdu = np.sum(k * u, axis=-1, keepdims=True)
     return u * c - kxu * s_ + k * kdu * (1 - c)
 
