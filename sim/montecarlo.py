@@ -39,8 +39,6 @@ from __future__ import annotations
 import os
 import pickle
 import signal
-import sys
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -537,12 +535,12 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
     # Each chunk's truth is drawn here, in order, so the draws do not depend on how the work is
     # shared; a chunk's filters may then run in a forked process while this one draws and
     # filters the next (the filters take most of the time, and a Monte Carlo has a core to spare).
-    background: tuple[int, _Forked] | None = None
+    background: _Forked | None = None
 
     def collect() -> None:
         nonlocal background, done
         if background is not None:
-            for name, st in zip((d.name for d in designs), background[1].result(), strict=True):
+            for name, st in zip((d.name for d in designs), background.result(), strict=True):
                 acc[name].put(st)
             done += len(designs)
             background = None
@@ -559,7 +557,7 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
             x = data.x_true[:, setup.epochs]
         done += 1
         if parallel and background is None and i < len(chunks) - 1 and _Forked.available():
-            background = (i, _Forked(partial(filter_chunk, a, b, x, y, data, False)))
+            background = _Forked(partial(filter_chunk, a, b, x, y, data, False))
             continue
         for name, st in zip((d.name for d in designs), filter_chunk(a, b, x, y, data, True), strict=True):
             acc[name].put(st)
@@ -630,12 +628,13 @@ class _Forked:
 
     @staticmethod
     def available() -> bool:
-        """A fork is safe and useful here: Linux, no other thread that a fork would leave
-        half-copied, and not a worker of a process pool already sharing the cores (vorcal paper's)."""
+        """A fork is safe and useful here: safe as the plotting process's is (Linux, no other
+        thread), and not inside a worker of a process pool already sharing the cores (vorcal paper's)."""
         import multiprocessing
 
-        return (sys.platform.startswith("linux") and threading.active_count() == 1
-                and multiprocessing.parent_process() is None)
+        from vorcal_link.plotworker import can_fork
+
+        return can_fork() and multiprocessing.parent_process() is None
 
     def result(self):
         with os.fdopen(self.read, "rb") as pipe:

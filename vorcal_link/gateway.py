@@ -602,7 +602,7 @@ def _feeds(held: list[tuple[float, Any]], chunk: int, cut_after: frozenset[str] 
     part: list[Any] = []
     for _, msg in held:
         part.append(msg)
-        if len(part) >= chunk or (cut_after and msg.get_type() in cut_after):
+        if len(part) >= chunk or msg.get_type() in cut_after:
             yield part
             part = []
     if part:
