@@ -26,8 +26,15 @@ import math
 
 import numpy as np
 
+from .kalman import gate_threshold
+
 WINDOW_SHOTS = 10
 """Shots in the window: 30 s apart, five minutes of innovations."""
+NIS_WINDOW_P = 0.999
+"""Two-sided probability of the windowed-NIS bounds: a consistent filter is flagged about once
+in a thousand windows."""
+NIS_WINDOW_MIN_SHOTS = 5
+"""Confirmed shots in the window before its NIS is tested."""
 
 
 class InnovationWindow:
@@ -128,13 +135,6 @@ class InnovationWindow:
 
 
 
-NIS_WINDOW_P = 0.999
-"""Two-sided probability of the windowed-NIS bounds: a consistent filter is flagged about once
-in a thousand windows."""
-NIS_WINDOW_MIN_SHOTS = 5
-"""Confirmed shots in the window before it is tested."""
-
-
 def gated_tail(gated: int, tested: int, gate_probability: float) -> float:
     """P(at least ``gated`` of ``tested`` components rejected) for a consistent filter, each
     component rejected alone with 1 - gate_probability: the binomial upper tail."""
@@ -159,8 +159,6 @@ def inconsistent(window: InnovationWindow, gate_probability: float,
 
     ``statistic`` is ``window.statistic()`` when the caller has it.
     """
-    from .kalman import gate_threshold
-
     nis, dof, shots = window.statistic() if statistic is None else statistic
     gated, tested = window.gated_count()
     out = np.zeros(window.runs, bool)

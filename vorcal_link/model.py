@@ -236,7 +236,7 @@ MAX_VAN_LOAN_S = 60.0
 def discretize(A: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Transition matrix Phi and discrete process noise Qd over ``dt`` by Van Loan's method.
 
-    expm([[-A^T, 0], [Q, A]] dt) = [[., 0], [(Phi^-1 Qd)^T, Phi]], so Phi and Qd come from one
+    expm([[-A^T, 0], [Q^T, A]] dt) = [[., 0], [(Phi^-1 Qd)^T, Phi]], so Phi and Qd come from one
     matrix exponential, exact for A and Q constant over the step. This is the transpose of the
     usual [[-A, Q], [0, A^T]]: the same exponential, but its rounding lands less on Phi, where
     the -A block grows like exp(dt / T) (the 5 s baro state): against a long-double reference
