@@ -22,7 +22,7 @@ import math
 import random
 import struct
 import sys
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 
 import numpy as np
@@ -139,6 +139,25 @@ def test_fast_and_reference_paths_give_the_same_profiles(sortie):
     # the smoother did something: the smoothed profile is not the filtered one
     f20, s20 = fast.pipeline.profile_tables()["20"], fast.pipeline.smoothed_profiles()["20"]
     assert np.nanmax(np.abs(f20["error_deg"] - s20["error_deg"])) > 1e-3
+
+
+def test_the_backward_pass_rebuilds_the_steps_the_forward_pass_kept(sortie):
+    """The smoother takes the forward pass's Phi, Qd for its recent segments and rebuilds the
+    older ones from their kinematics: with only the last 50 kept (the rest rebuilt, as in a
+    sortie longer than the cache) the smoothed profiles are the same."""
+    s = config.load()
+    gw = Gateway(s, str(sortie), keep_history=True)
+    gw.run()
+    kept = gw.pipeline.smoothed_profiles()
+    for tr in gw.pipeline.tracks.values():
+        h = tr.history
+        assert len(h.recent) == len(h.segments) > 100  # every segment's steps were kept
+        h.recent = deque(list(h.recent)[-50:], maxlen=h.recent.maxlen)
+    rebuilt = gw.pipeline.smoothed_profiles()
+    for name in kept:
+        assert kept[name]["count"].sum() > 100
+        for col in ("error_deg", "sigma_deg"):
+            np.testing.assert_allclose(rebuilt[name][col], kept[name][col], rtol=0, atol=1e-9, err_msg=name)
 
 
 @pytest.mark.parametrize("treatment", ["consider", "noise", "drop"])

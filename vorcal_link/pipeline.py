@@ -621,7 +621,7 @@ class Pipeline:
         for tr, (Phi, Qd) in zip(self.tracks.values(), steps, strict=True):
             tr.filt.propagate_with(Phi, Qd)
             if tr.history is not None:
-                tr.history.add_segment(lat, v_n, v_e, f_n, f_e, dt)
+                tr.history.add_segment(lat, v_n, v_e, f_n, f_e, dt, (Phi, Qd))
         self.t_filter = t
         if self.keep_history and abs(t / self.s.filter.step_s - round(t / self.s.filter.step_s)) < 1e-9:
             self._record()

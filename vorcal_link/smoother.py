@@ -4,10 +4,13 @@ The forward pass keeps, per recorded instant i, only what the backward pass cann
 the time and the INS kinematics of each propagation segment that led to i (lat, v_n, v_e, f_n,
 f_e, dt: six numbers instead of two n x n matrices); and the filtered estimate x_i with the
 upper triangle of P_i only where something other than propagation changed them (an update, a
-re-opened covariance: an "anchor"). Between anchors (a laser shot every 30 s, one record per
-1 s step) the backward pass propagates the anchor forward again, x_i = Phi_i x_i-1 and
-P_i = Phi_i P_i-1 Phi_i^T + Q_i, with each step's Phi, Qd rebuilt by the filter's own process
-model a chunk at a time (what the forward pass did, to rounding), and runs
+re-opened covariance: an "anchor"). The most recent ``RECENT_SEGMENTS`` segments also keep the
+Phi, Qd the forward pass used (a bounded cache: a sortie up to about an hour long is smoothed
+without discretising again, a longer one rebuilds only what fell out). Between anchors (a
+laser shot every 30 s, one record per 1 s step) the backward pass propagates the anchor forward
+again, x_i = Phi_i x_i-1 and P_i = Phi_i P_i-1 Phi_i^T + Q_i, with each older step's Phi, Qd
+rebuilt by the filter's own process model a chunk at a time (what the forward pass did, to
+rounding), and runs
 
     P-_{i+1} = Phi_{i+1} P_i Phi_{i+1}^T + Q_{i+1}
     C_i = P_i Phi_{i+1}^T (P-_{i+1})^-1
@@ -22,6 +25,8 @@ every 30 s costs about 0.5 MB per filter, not the 7 MB of keeping every P.
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from . import kalman, model
@@ -31,6 +36,10 @@ from .filters import FilterDesign, ProcessConstants, process_constants, process_
 
 CHUNK = 512
 """Rows per storage block, and steps per block of the backward pass (bounds its temporaries)."""
+
+RECENT_SEGMENTS = 4096
+"""Segments whose forward Phi, Qd are kept for the backward pass: about an hour of 1 s steps,
+26 MB for 20 states (the filters that share a process model share the arrays)."""
 
 
 class Rows:
@@ -89,14 +98,18 @@ class History:
         self.anchors = Rows(1)  # record index of each anchor
         self.segments = Rows(7)  # record index it leads to, lat, v_n, v_e, f_n, f_e, dt
         self.breaks: set[int] = set()  # records no transition leads to (the filter re-acquired)
+        self.recent: deque[tuple[np.ndarray, np.ndarray] | None] = deque(maxlen=RECENT_SEGMENTS)
         self._revision: object = None
 
     def __len__(self) -> int:
         return len(self.t)
 
-    def add_segment(self, lat: float, v_n: float, v_e: float, f_n: float, f_e: float, dt: float) -> None:
-        """A propagation over ``dt`` with these INS kinematics, towards the next record."""
+    def add_segment(self, lat: float, v_n: float, v_e: float, f_n: float, f_e: float, dt: float,
+                    steps: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """A propagation over ``dt`` with these INS kinematics, towards the next record;
+        ``steps`` is its (Phi, Qd) as the forward pass applied them, if the caller has them."""
         self.segments.append((len(self.t), lat, v_n, v_e, f_n, f_e, dt))
+        self.recent.append(steps)
 
     def add_break(self) -> None:
         """The next record is not linked to the one before (a gap the filter re-acquired across):
@@ -166,13 +179,13 @@ class History:
     def steps(self, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
         """Phi_j, Qd_j (k, n, n) for records j = lo .. hi-1: the transition from record j-1 to j,
         rebuilt from the stored segments exactly as the forward pass built it."""
-        seg = self._segments_for(lo, hi)
+        seg, first = self._segments_for(lo, hi)
         k = hi - lo
         Phi = np.broadcast_to(np.eye(self.n), (k, self.n, self.n)).copy()
         Q = np.zeros((k, self.n, self.n))
         if not len(seg):
             return self._break(Phi, Q, lo, hi)
-        P_seg, Q_seg = discretize_segments(self.s, self.design, seg[:, 1:], self.process)
+        P_seg, Q_seg = self._segment_steps(seg, first)
         j = seg[:, 0].astype(int) - lo
         counts = np.bincount(j, minlength=k)
         single = counts[j] == 1
@@ -189,12 +202,29 @@ class History:
                 Phi[b - lo], Q[b - lo] = 0.0, self._unpack(self.P.get(a, a + 1))[0]
         return Phi, Q
 
-    def _segments_for(self, lo: int, hi: int) -> np.ndarray:
+    def _segments_for(self, lo: int, hi: int) -> tuple[np.ndarray, int]:
+        """The segments leading to records lo .. hi-1, and the position of the first of them."""
         seg = self.segments.all()
         if not len(seg):
-            return seg
+            return seg, 0
         a, b = np.searchsorted(seg[:, 0], [lo, hi], side="left")
-        return seg[a:b]
+        return seg[a:b], int(a)
+
+    def _segment_steps(self, seg: np.ndarray, first: int) -> tuple[np.ndarray, np.ndarray]:
+        """Phi, Qd of segments first .. first+len(seg)-1: the forward pass's own where they are
+        still in :attr:`recent`, the rest rebuilt from their kinematics."""
+        k = len(seg)
+        start = len(self.segments) - len(self.recent)  # the position of recent[0]
+        kept = [self.recent[p - start] if p >= start else None for p in range(first, first + k)]
+        missing = [m for m, st in enumerate(kept) if st is None]
+        if not missing:
+            return np.array([st[0] for st in kept]), np.array([st[1] for st in kept])
+        Phi, Q = np.empty((k, self.n, self.n)), np.empty((k, self.n, self.n))
+        Phi[missing], Q[missing] = discretize_segments(self.s, self.design, seg[missing, 1:], self.process)
+        for m, st in enumerate(kept):
+            if st is not None:
+                Phi[m], Q[m] = st
+        return Phi, Q
 
     def smooth(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """RTS over the whole history: times (K,), smoothed x (K, n) and the smoothed covariance
