@@ -72,7 +72,7 @@ def _serve(jobs, parent_end, preload: tuple[str, ...]) -> None:
     _die_with_parent()
     from . import report
 
-    report.load_plotting()
+    report.load_plotting(skip_docs=True)
     for name in preload:
         try:
             importlib.import_module(name)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -81,11 +82,30 @@ def pyplot():
     return plt
 
 
-def load_plotting() -> None:
+def load_plotting(skip_docs: bool = False) -> None:
     """Import what :func:`subplots` needs: matplotlib's Figure and its Agg canvas, not pyplot
-    (bench/bench_plots.py: about 0.33 s of CPU against 0.46 s with pyplot)."""
+    (bench/bench_plots.py: about 0.33 s of CPU against 0.46 s with pyplot).
+
+    ``skip_docs`` is for a process that only draws (the plotting process): as matplotlib
+    defines each Artist class it writes the docstring of its ``set()`` from every property's
+    own docstring (``matplotlib.artist.kwdoc``), over a quarter of this import's CPU. A stub
+    stands in for kwdoc during the import, and the real one is put back after it.
+    """
+    if skip_docs and "matplotlib.figure" not in sys.modules:
+        import matplotlib.artist as artist
+
+        kwdoc, artist.kwdoc = artist.kwdoc, _no_kwdoc
+        try:
+            import matplotlib.backends.backend_agg
+            import matplotlib.figure  # noqa: F401
+        finally:
+            artist.kwdoc = kwdoc
     import matplotlib.backends.backend_agg  # noqa: F401
     import matplotlib.figure  # noqa: F401
+
+
+def _no_kwdoc(artist: Any) -> str:
+    return ""
 
 
 def subplots(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float] | None = None, **kw: Any):
