@@ -205,11 +205,11 @@ def plot_profile(name: str, f: dict, tol: float, path: Path) -> None:
         ax.fill_between(b, e - sg, e + sg, alpha=0.2)
     ax.axhline(tol, color="r", lw=0.8, ls=":", label=f"alignment ±{tol:g}°")
     ax.axhline(-tol, color="r", lw=0.8, ls=":")
-    ax.set(xlim=(0, 360), xlabel="bearing from station (deg, true)", ylabel="VOR error (deg)",
-           title=f"VOR error profile, {filter_label(name)} filter")
+    ax.set(xlim=(0, 360), xlabel="bearing from station (deg, true)", ylabel="VOR error (deg)")
+    ax.set_title(f"VOR error profile, {filter_label(name)} filter", y=1.0)  # a fixed place: no search for one
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     # fixed margins, those tight_layout finds for this figure (with room for wider tick labels):
     # tight_layout measures every text first, a third of the figure's cost
     fig.subplots_adjust(left=0.095, right=0.983, top=0.92, bottom=0.13)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})

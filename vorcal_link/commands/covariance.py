@@ -111,7 +111,9 @@ def plot_covariance(columns: dict[str, dict[str, np.ndarray]], path) -> None:
         m, b = r["measured"], r["bearing_deg"]
         ax[2].plot(b[m], r["cal_sigma_true_prior_deg"][m], "x", label=f"{name}: before update")
         ax[2].plot(b[m], r["cal_sigma_true_post_deg"][m], "o", mfc="none", label=f"{name}: after update")
-    ax[0].set(xlabel="time (s)", ylabel="position sigma (m)", title="Position error sigma (true)")
+    ax[0].set(xlabel="time (s)", ylabel="position sigma (m)")
+    for a in ax:  # a fixed title place: matplotlib's search for one, on every axes, costs a fifth of the figure
+        a.set_title("Position error sigma (true)" if a is ax[0] else "", y=1.0)
     ax[1].set(xlabel="time (s)", ylabel="calibration sigma (deg)", ylim=(0, None))
     # the first prior (3 km position sigma) is off the scale; show the orbit's range
     top = 1.3 * max(np.percentile(r["cal_sigma_true_prior_deg"][r["measured"]], 95) for r in columns.values())
@@ -120,4 +122,4 @@ def plot_covariance(columns: dict[str, dict[str, np.ndarray]], path) -> None:
         a.grid(True, alpha=0.3)
         a.legend(fontsize=7, ncol=3)
     fig.subplots_adjust(left=0.09, right=0.98, top=0.96, bottom=0.05, hspace=0.3)  # tight_layout: +0.4 s
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
