@@ -180,6 +180,40 @@ def test_no_plotting_process_outlives_a_signalled_command(tmp_path, sig):
             p.wait()
 
 
+# Ctrl-C while the command's modules import, the two ways CPython mishandles it there, made
+# deterministic: the signal is raised inside a finaliser (Python prints "Exception ignored" and
+# goes on, as importlib's module-lock callback does) or inside __set_name__ (3.11 wraps what it
+# raises in a RuntimeError, as for a dataclass field being defined).
+INTERRUPTED_IMPORT = {
+    "swallowed": "class Lost:\n    def __del__(self):\n        os.kill(os.getpid(), signal.SIGINT)\n"
+                 "Lost()\n",
+    "wrapped": "class Field:\n    def __set_name__(self, owner, name):\n"
+               "        os.kill(os.getpid(), signal.SIGINT)\n"
+               "class Config:\n    x = Field()\n",
+}
+
+
+@pytest.mark.parametrize("how", sorted(INTERRUPTED_IMPORT))
+def test_ctrl_c_while_modules_import_is_one_line_and_exit_130(tmp_path, how):
+    code = ("import os, signal, sys\n"
+            "from vorcal_link import cli\n"
+            "real = cli.build_parser\n"
+            "def build_parser(command):\n"
+            "    parser = real(command)\n"
+            + "".join(f"    {line}\n" for line in INTERRUPTED_IMPORT[how].splitlines()) +
+            "    return parser\n"
+            "cli.build_parser = build_parser\n"
+            f"sys.argv = ['vorcal', 'covariance', '--filters', '10', '--out', {str(tmp_path)!r}]\n"
+            "sys.exit(cli.main())\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 130, p.stderr
+    assert p.stderr.strip().splitlines()[-1] == "vorcal covariance: interrupted"
+    assert "Traceback" not in p.stderr
+    assert not (tmp_path / "covariance_10.csv").exists()  # it stopped: the analysis never ran
+
+
 @pytest.mark.skipif(not plotworker.can_fork(), reason="no safe fork here")
 def test_figures_queued_together_are_drawn_in_forked_children_too(tmp_path, monkeypatch):
     """Jobs that wait while the worker still imports go to children forked from it (as many

@@ -15,7 +15,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import gc  # noqa: E402
 import importlib  # noqa: E402
+import signal  # noqa: E402
 import sys  # noqa: E402
+from typing import Any  # noqa: E402
 
 from .errors import VorcalError  # noqa: E402
 
@@ -101,11 +103,59 @@ def start_plots(command: str | None, argv: list[str]) -> bool:
     return plotworker.start((f"vorcal_link.commands.{COMMANDS[command]}",))
 
 
+class _Interrupts:
+    """Ctrl-C, reported the same way whenever it comes: one line and exit code 130.
+
+    Python raises KeyboardInterrupt wherever the main thread is when SIGINT arrives, and while
+    modules import that can go wrong three ways (CPython 3.11, a signal 0.1-0.2 s after start):
+    importlib's module-lock callback swallows it ("Exception ignored in ... cb") and the command
+    runs to its end; a dataclass field's ``__set_name__`` wraps it in a RuntimeError (a
+    traceback, exit 1); or it passes through source text run by ``exec`` (dataclasses and
+    namedtuples are made that way), after which the interpreter ends by SIGINT (status -2)
+    even though it was handled. So the handler also notes the signal, :func:`main` reports any
+    of those as the interrupt it was, and a swallowed one is not printed as a traceback.
+    """
+
+    def __init__(self) -> None:
+        self.seen = False
+        self.previous: Any = None
+        self.unraisable: Any = None
+
+    def watch(self) -> None:
+        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not if ignored or owned
+            self.previous = signal.signal(signal.SIGINT, self._on_sigint)
+            self.unraisable, sys.unraisablehook = sys.unraisablehook, self._on_unraisable
+
+    def restore(self) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+            sys.unraisablehook = self.unraisable
+            self.previous = None
+
+    def _on_sigint(self, signum: int, frame: object) -> None:
+        self.seen = True
+        raise KeyboardInterrupt
+
+    def _on_unraisable(self, info: Any) -> None:
+        if not (self.seen and issubclass(info.exc_type, KeyboardInterrupt)):
+            self.unraisable(info)  # anything else is shown as Python shows it
+
+    def report(self, command: str | None) -> int:
+        print(f"vorcal {command or ''}: interrupted".replace(" :", ":"), file=sys.stderr)
+        # a clean eval of source text clears CPython's note of a KeyboardInterrupt that left an
+        # exec, which would otherwise end the process by SIGINT after it returns 130
+        eval("None")  # noqa: S307
+        return 130
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command in ``argv`` (default: this process's arguments, as the program)."""
     as_program = argv is None
     argv = sys.argv[1:] if argv is None else argv
     command = command_in(argv)
+    interrupts = _Interrupts()
+    if as_program:
+        interrupts.watch()
     plots = False
     try:
         try:
@@ -113,8 +163,13 @@ def main(argv: list[str] | None = None) -> int:
             parser = build_parser(command)
             args = parser.parse_args(argv)
         except KeyboardInterrupt:  # while the command's modules import
-            print(f"vorcal {command or ''}: interrupted".replace(" :", ":"), file=sys.stderr)
-            return 130
+            return interrupts.report(command)
+        except Exception:
+            if interrupts.seen:  # the interrupt, wrapped by the import it broke
+                return interrupts.report(command)
+            raise
+        if interrupts.seen:  # swallowed while the modules imported
+            return interrupts.report(command)
         if not getattr(args, "run", None):
             parser.print_help()
             return 2
@@ -124,19 +179,25 @@ def main(argv: list[str] | None = None) -> int:
                 from . import plotworker
 
                 plotworker.finish()
-            return code
+            return interrupts.report(args.command) if interrupts.seen else code
+        except KeyboardInterrupt:
+            return interrupts.report(args.command)
         except VorcalError as exc:
+            if interrupts.seen:
+                return interrupts.report(args.command)
             print(f"vorcal {args.command}: error: {exc}", file=sys.stderr)
             return exc.exit_code
-        except KeyboardInterrupt:
-            print(f"vorcal {args.command}: interrupted", file=sys.stderr)
-            return 130
         except BrokenPipeError:
             return 0
+        except Exception:
+            if interrupts.seen:
+                return interrupts.report(args.command)
+            raise
     finally:
         plotworker = sys.modules.get("vorcal_link.plotworker")
         if plotworker is not None:  # (an interrupt may come while it starts: stop what did start)
             plotworker.stop()
+        interrupts.restore()
         if as_program:
             # The process ends next: freezing the heap spares the interpreter's teardown the
             # garbage collections over every object numpy, scipy and the dialect made (0.1 s of a
