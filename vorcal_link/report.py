@@ -108,6 +108,15 @@ def _no_kwdoc(artist: Any) -> str:
     return ""
 
 
+def plain_log_labels(axis: Any) -> None:
+    """Label a log axis with plain numbers: 5, 10, 20, 50, 100 (minor ticks at 2 and 5 of each
+    decade). Matplotlib's default 6x10^1 labels go through mathtext, a sixth of a figure's cost."""
+    from matplotlib.ticker import FuncFormatter
+
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    axis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:g}" if f"{v:.0e}"[0] in "25" else ""))
+
+
 def subplots(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float] | None = None, **kw: Any):
     """``(figure, axes)`` as pyplot.subplots gives them, on an Agg canvas and without pyplot: the
     same figure and PNG, nothing registered to close afterwards."""

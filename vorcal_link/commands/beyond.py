@@ -297,5 +297,6 @@ def figure(rows: list[dict], path: Path) -> None:
     ax.set(xlabel="circuits flown", ylabel="true σ_cal after updates (deg)",
            title="σ_cal along the sortie: paper sensors, second target, GNSS grades, spoof, outage")
     ax.grid(True, which="both", alpha=0.3)
+    report.plain_log_labels(ax.yaxis)
     ax.legend(fontsize=7, ncol=2, loc="lower left")
     fig.savefig(path, dpi=110)

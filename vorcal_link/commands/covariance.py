@@ -112,6 +112,7 @@ def plot_covariance(columns: dict[str, dict[str, np.ndarray]], path) -> None:
         ax[2].plot(b[m], r["cal_sigma_true_prior_deg"][m], "x", label=f"{name}: before update")
         ax[2].plot(b[m], r["cal_sigma_true_post_deg"][m], "o", mfc="none", label=f"{name}: after update")
     ax[0].set(xlabel="time (s)", ylabel="position sigma (m)")
+    report.plain_log_labels(ax[0].yaxis)
     for a in ax:  # a fixed title place: matplotlib's search for one, on every axes, costs a fifth of the figure
         a.set_title("Position error sigma (true)" if a is ax[0] else "", y=1.0)
     ax[1].set(xlabel="time (s)", ylabel="calibration sigma (deg)", ylim=(0, None))

@@ -743,6 +743,7 @@ def plot_fig6(a: dict[str, Any], path: Path) -> None:
     ax.semilogy(a["t"], f["sigma_e"], label="σ east (true)")
     ax.set(xlabel="time (s)", ylabel="position error σ (m)", title="Fig. 6: position errors north and east, 20-state")
     ax.grid(True, which="both", alpha=0.3)
+    report.plain_log_labels(ax.yaxis)
     ax2 = ax.twinx()
     bearing = np.asarray(a["bearing_deg"], float).copy()
     bearing[1:][np.abs(np.diff(bearing)) > 180] = np.nan  # no line across the 360 -> 0 wrap
