@@ -264,7 +264,7 @@ def discretize(A: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np
     M[..., n:, n:] = A
     M *= dt_arr[..., None, None]
     E = expm(M)
-    Phi = E[..., n:, n:]
+    Phi = E[..., n:, n:].copy()  # not a view: a kept Phi must not keep the whole 2n x 2n E alive
     Qd = Phi @ np.swapaxes(E[..., n:, :n], -1, -2)
     return Phi, 0.5 * (Qd + np.swapaxes(Qd, -1, -2))
 
