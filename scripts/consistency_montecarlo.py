@@ -12,7 +12,14 @@ For each truth and filter, with every run counted (none is dropped as diverged):
 * sigma: the fraction of epochs (after the first update) whose Monte-Carlo sample variance of
   the calibration error is inside the two-sided 99 % chi-square band of the covariance
   analysis's true sigma (the sampling band of N runs), and the largest MC / covariance ratio;
-* gated: innovation components rejected, over all runs and epochs.
+* gated: innovation components rejected, over all runs and epochs;
+* what the full-state NEES fraction means: a run's NEES is correlated from update to update,
+  so one draw moves every epoch together and the fraction of epochs in band is one sample.
+  The time-averaged NEES (each run's average over the updates after the first, one independent
+  value per run) against its own standard error; the chance that a filter whose NEES is exactly
+  chi2(dof), correlated as this draw's, puts fewer than 95 % of the epochs in band; and the
+  draw's largest per-epoch |z| against the simultaneous 99 % limit, which such a filter exceeds
+  in 1 % of draws (scripts/nees_tails.py, band_fraction_null; docs/FILTERS.md).
 
 Prints a Markdown table (the one in docs/FILTERS.md) and, with --json, the numbers.
 """
@@ -34,6 +41,11 @@ from sim.montecarlo import run_montecarlo  # noqa: E402
 from vorcal_link import config  # noqa: E402
 from vorcal_link.filters import DESIGNS  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from nees_tails import band_fraction_null, draw_z, nees_correlation  # noqa: E402
+
+NULL_DRAWS = 100_000
+
 
 def sigma_inside(err: np.ndarray, sigma: np.ndarray, p: float = 0.99) -> np.ndarray:
     """sum(e^2) / sigma^2 ~ chi2(N) per epoch for N zero-mean runs: inside the two-sided p band?"""
@@ -54,16 +66,34 @@ def row(truth: str, r) -> dict:
         "sigma_ratio_max": float(ratio.max()), "sigma_ratio_mean": float(ratio.mean()),
         "claimed_over_true_min": float((r.cov_claimed_post_deg[m] / r.cov_true_post_deg[m]).min()),
         "gated": int(r.gated.sum()),
+        **null_columns(r),
     }
+
+
+def null_columns(r) -> dict:
+    """The time-averaged NEES and what a consistent filter with this draw's epoch-to-epoch
+    correlation would give (see the module docstring)."""
+    q = r.nees_full_post
+    z, z_avg = draw_z(q, r.n)
+    avg = q[:, 1:].mean(axis=1)
+    null = band_fraction_null(nees_correlation(q), NULL_DRAWS, np.random.default_rng(0))
+    return {"time_avg_excess_pct": float(100 * (avg.mean() / r.n - 1)),
+            "time_avg_se_pct": float(100 * avg.std(ddof=1) / np.sqrt(len(avg)) / r.n), "time_avg_z": z_avg,
+            "consistent_below_95": null["p_below_95"], "max_abs_z": float(np.abs(z).max()),
+            "simultaneous_z99": null["simultaneous_z99"]}
 
 
 def markdown(rows: list[dict]) -> str:
     out = ["| truth | filter | runs | diverged | full-state NEES in its 99 % band | MC σ in its 99 % band "
-           "| MC σ / covariance σ, mean (max) | gated |", "|---|---|---|---|---|---|---|---|"]
+           "| MC σ / covariance σ, mean (max) | gated | time-averaged NEES − dof | a consistent filter below 95 % "
+           "| largest epoch |z| (99 % simultaneous limit) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['truth']} | {r['filter']}-state | {r['runs']} | {r['diverged']} "
                    f"| {100 * r['full_nees_inside']:.0f} % of epochs | {100 * r['sigma_inside']:.0f} % of epochs "
-                   f"| {r['sigma_ratio_mean']:.3f} ({r['sigma_ratio_max']:.3f}) | {r['gated']} |")
+                   f"| {r['sigma_ratio_mean']:.3f} ({r['sigma_ratio_max']:.3f}) | {r['gated']} "
+                   f"| {r['time_avg_excess_pct']:+.2f} % ± {r['time_avg_se_pct']:.2f} % "
+                   f"| {100 * r['consistent_below_95']:.1f} % of draws "
+                   f"| {r['max_abs_z']:.2f} ({r['simultaneous_z99']:.2f}) |")
     return "\n".join(out)
 
 
