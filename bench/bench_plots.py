@@ -5,8 +5,8 @@
 In this process, CPU time (less disturbed by other jobs than wall time), each figure min /
 median over ``--repeat`` draws of the covariance command's real figure (3 panels, 3 filters):
 
-* importing matplotlib: pyplot on Agg against matplotlib.figure + the Agg canvas alone
-  (each in a fresh interpreter);
+* importing matplotlib: pyplot on Agg against matplotlib.figure + the Agg canvas alone, and
+  those as the plotting process imports them (each in a fresh interpreter);
 * the first draw in a fresh process against later ones, and after a small throw-away warm-up
   figure (whether a plotting process should draw one while it waits for its first job);
 * one figure of three panels against three figures of one panel;
@@ -31,6 +31,9 @@ import numpy as np  # noqa: E402
 IMPORTS = {
     "pyplot (Agg)": "import matplotlib; matplotlib.use('Agg'); import matplotlib.pyplot",
     "Figure + FigureCanvasAgg": "import matplotlib.figure, matplotlib.backends.backend_agg",
+    "Figure + FigureCanvasAgg as the plotting process imports them (no Artist.set docstrings)":
+        f"import sys; sys.path.insert(0, {str(ROOT)!r}); from vorcal_link import report; "
+        "report.load_plotting(skip_docs=True)",
 }
 FIRST = """
 import sys, time, io
