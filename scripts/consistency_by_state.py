@@ -73,7 +73,8 @@ ROWS = {"range": [0], "angles": [1, 2], "all": [0, 1, 2]}
 
 class TruthJacobian:
     """A laser model whose Jacobian rows ``rows`` are taken at the true error state ``x_true``
-    (set before each shot); everything else is the wrapped model's."""
+    (set before each shot); everything else is the wrapped model's. Both ways the filter asks
+    for D are covered: ``jacobian`` and ``linearise`` (h and D together, the update's)."""
 
     def __init__(self, sight: TargetSight, rows: list[int]):
         self.sight, self.rows, self.x_true = sight, rows, None
@@ -81,10 +82,17 @@ class TruthJacobian:
     def __getattr__(self, name):
         return getattr(self.sight, name)
 
-    def jacobian(self, x, nav):
-        D = np.array(self.sight.jacobian(x, nav))
+    def _at_truth(self, D, nav):
+        D = np.array(D)
         D[..., self.rows, :] = self.sight.jacobian(self.x_true, nav)[..., self.rows, :]
         return D
+
+    def jacobian(self, x, nav):
+        return self._at_truth(self.sight.jacobian(x, nav), nav)
+
+    def linearise(self, x, nav):
+        z_hat, D = self.sight.linearise(x, nav)
+        return z_hat, self._at_truth(D, nav)
 
 
 def oracle_filter(s, design, data, Phi, Qd, rows: list[int], x_true: np.ndarray) -> np.ndarray:

@@ -3,6 +3,7 @@
     python scripts/nees_tails.py --runs 2000 --seeds 1                     # every filter, about 15 s
     python scripts/nees_tails.py --runs 10000 --seeds 1-6 --cache DIR      # six draws and their pool
     python scripts/nees_tails.py --runs 10000 --seeds 1-6 --cache DIR      # again: analysed from DIR
+    python scripts/nees_tails.py --runs 10000 --seeds 1-16 --cache DIR --replay 17-100  # and the generator
 
 The same draws as scripts/consistency_montecarlo.py (same seed, same chunks of runs, so the
 first N runs of a 10,000-run draw are the N-run draw), through the same live EKF. For each filter
@@ -23,6 +24,11 @@ re-opened covariances. Per draw, and for all draws pooled, it prints:
 * the time-averaged NEES adjusted for the draw's own sample of initial errors (control
   variates: E z0_i^2 = 1 exactly), which removes the part of a draw's mean that is only that
   sample;
+* ``--jacobian-at-truth range`` (or ``angles``, ``all``): the same with those rows of the laser
+  Jacobian taken at the true state, an oracle (scripts/consistency_by_state.py), to see what
+  the EKF's linearisation about its own estimate contributes;
+* ``--replay SEEDS``: the generator's initial errors alone for more seeds (no filter), as a
+  check of the draws' own scatter;
 * for the pool, the distribution of the fraction of epochs in band that a filter with exactly
   chi2(dof) NEES and the measured epoch-to-epoch correlation would give
   (:func:`band_fraction_null`), and the simultaneous 99 % band for all epochs at once.
@@ -40,6 +46,9 @@ import numpy as np
 from scipy.stats import chi2
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from consistency_by_state import ROWS, TruthJacobian  # noqa: E402
 
 from sim.montecarlo import CHUNK_RUNS, _setup, nees_bounds, sortie_epochs  # noqa: E402
 from sim.sortie import simulate  # noqa: E402
@@ -59,8 +68,11 @@ def nees_split(e: np.ndarray, P: np.ndarray) -> np.ndarray:
     return u * np.linalg.solve(C, u[..., None])[..., 0]
 
 
-def run_filters(s, designs, runs: int, seed: int) -> dict:
-    """Per-run arrays of every design over ``runs`` draws of ``seed`` (the Monte Carlo's chunks)."""
+def run_filters(s, designs, runs: int, seed: int, oracle_rows: list[int] | None = None) -> dict:
+    """Per-run arrays of every design over ``runs`` draws of ``seed`` (the Monte Carlo's chunks).
+    ``oracle_rows``: those rows of the laser Jacobian taken at the true state (an oracle no filter
+    has, scripts/consistency_by_state.py's TruthJacobian), to measure what the EKF's linearisation
+    about its own estimate does on the same draws."""
     setup, _ = _setup(s, designs, "nonlinear")
     rng = np.random.default_rng(seed)
     sig0 = np.sqrt(np.diag(model.initial_covariance(s)))
@@ -75,10 +87,14 @@ def run_filters(s, designs, runs: int, seed: int) -> dict:
         for d in designs:
             f_ = setup.filters[d.name]
             f = ErrorStateFilter(s, d, runs=b - a)
+            if oracle_rows is not None:
+                f.sights[0] = TruthJacobian(f.sights[0], oracle_rows)
             c = np.empty((b - a, len(epochs), f.n))
             gated = np.zeros((b - a, len(epochs)), int)
             for m, k in enumerate(epochs):
                 f.propagate_with(f_["Phi"][m], f_["Qd"][m])
+                if oracle_rows is not None:
+                    f.sights[0].x_true = data.x_true[:, k]
                 acc = f.update(data.z[:, m], data.lat[:, k], data.lon[:, k], data.alt[:, k])
                 gated[:, m] = (~acc).sum(axis=1)
                 c[:, m] = nees_split(data.x_true[:, k] @ f_["S"].T - f.x, f.P)
@@ -203,16 +219,17 @@ def report(r: dict) -> str:
     return "\n".join(lines)
 
 
-def load_or_run(seed: int, runs: int, names: list[str], cache: Path | None) -> dict:
-    """The per-run arrays of one draw, from ``cache`` if it has them (same seed, runs and filters)."""
-    path = None if cache is None else cache / f"nees_seed{seed}_runs{runs}_{'-'.join(names)}.npz"
+def load_or_run(seed: int, runs: int, names: list[str], cache: Path | None, oracle: str | None = None) -> dict:
+    """The per-run arrays of one draw, from ``cache`` if it has them (same seed, runs, filters, oracle)."""
+    tag = "" if oracle is None else f"_truthjac-{oracle}"
+    path = None if cache is None else cache / f"nees_seed{seed}_runs{runs}_{'-'.join(names)}{tag}.npz"
     if path is not None and path.exists():
         z = np.load(path, allow_pickle=True)
         a = {k: z[k] for k in z.files}
         a["index"] = a["index"].item()
         return a
     s = config.load(overrides={"sim.seed": seed})
-    a = run_filters(s, [DESIGNS[n] for n in names], runs, seed)
+    a = run_filters(s, [DESIGNS[n] for n in names], runs, seed, None if oracle is None else ROWS[oracle])
     if path is not None:
         cache.mkdir(parents=True, exist_ok=True)
         np.savez(path, **a)
@@ -269,6 +286,50 @@ def draw_z(q: np.ndarray, n: int) -> tuple[np.ndarray, float]:
     return z, float((avg.mean() - n) / (avg.std(ddof=1) / np.sqrt(runs)))
 
 
+def replay_initial_errors(s, seed: int, runs: int) -> np.ndarray:
+    """The initial errors z0 (runs, 20) of one draw, by replaying the generator in
+    :func:`sim.sortie.simulate`'s order (per chunk: z0, the Markov noise, the range noise and
+    outlier flags, the resolver noise) without flying or filtering anything: a check of the
+    generator alone, over many more seeds than the filters can be run on."""
+    from sim.trajectory import generate
+    from vorcal_link import analysis
+
+    traj = generate(s, s.filter.step_s)
+    K, M = len(traj) - 1, int(analysis.measurement_schedule(s, traj).sum())
+    n, markov = model.state_space(s).n, len(model.markov_parameters(s)[0])
+    rng = np.random.default_rng(seed)
+    out = []
+    for a in range(0, runs, CHUNK_RUNS):
+        r = min(a + CHUNK_RUNS, runs) - a
+        out.append(rng.standard_normal((r, n)))
+        rng.standard_normal((K, r, markov))
+        rng.uniform(-1, 1, (r, M)), rng.uniform(-1, 1, (r, M)), rng.random((r, M))
+        rng.normal(0, 1, (r, M)), rng.normal(0, 1, (r, M))
+    return np.concatenate(out)
+
+
+def generator_check(seeds: list[int], runs: int, cached: dict[int, dict]) -> dict:
+    """sum over states of ((mean z0_i^2 - 1) / sqrt(2 / N))^2 per draw, chi2(states) for a good
+    generator; the replay must equal every cached draw's own z0."""
+    s = config.load()
+    stats = []
+    for sd in seeds:
+        z0 = replay_initial_errors(s, sd, runs)
+        if sd in cached and not np.allclose(z0, cached[sd]["z0"], rtol=0, atol=1e-9):  # x_true[0] via the INS
+            raise SystemExit(f"the replay of seed {sd} differs from its Monte Carlo: simulate's draw order changed")
+        stats.append(float(np.sum((np.mean(z0**2, axis=0) - 1) ** 2 / (2 / runs))))
+    dof = z0.shape[1] * len(seeds)
+    return {"seeds": seeds, "chi2": stats, "sum": float(sum(stats)), "dof": dof, "p": float(chi2.sf(sum(stats), dof))}
+
+
+def parse_seeds(text: str) -> list[int]:
+    """1,2,5 or 1-6."""
+    if "-" in text:
+        a, b = (int(x) for x in text.split("-"))
+        return list(range(a, b + 1))
+    return [int(x) for x in text.split(",")]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=2000, help="runs per draw")
@@ -276,15 +337,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--filters", default="20,12,10")
     ap.add_argument("--cache", type=Path, help="keep (and reuse) each draw's per-run arrays in this directory")
     ap.add_argument("--detail", action="store_true", help="the full report of every draw, not only the pool's")
+    ap.add_argument("--jacobian-at-truth", choices=tuple(ROWS),
+                    help="run the filters with those laser Jacobian rows at the true state (an oracle)")
+    ap.add_argument("--replay", metavar="SEEDS", help="also replay these seeds' initial errors alone (e.g. 17-100)")
     ap.add_argument("--null-draws", type=int, default=200_000, help="simulated draws of the band fraction")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     names = args.filters.split(",")
-    lo_hi = [int(x) for x in args.seeds.split("-")] if "-" in args.seeds else None
-    seeds = list(range(lo_hi[0], lo_hi[1] + 1)) if lo_hi else [int(x) for x in args.seeds.split(",")]
-    draws = [load_or_run(sd, args.runs, names, args.cache) for sd in seeds]
+    seeds = parse_seeds(args.seeds)
+    draws = [load_or_run(sd, args.runs, names, args.cache, args.jacobian_at_truth) for sd in seeds]
     out: dict = {"runs": args.runs, "seeds": seeds, "draws": {}, "null": {}}
-    print(f"nonlinear truth, {args.runs} runs per draw, seeds {seeds}")
+    print(f"nonlinear truth, {args.runs} runs per draw, seeds {seeds}" + (
+        f"; the laser's {args.jacobian_at_truth} Jacobian rows at the true state (oracle)"
+        if args.jacobian_at_truth else ""))
     print("\n| seed | filter | epochs in 99 % band | time-averaged NEES − dof | z | initial errors' chi2 − 20 "
           "| adjusted for them | largest NEES at an epoch | the top 10 runs' share |\n"
           "|---|---|---|---|---|---|---|---|---|")
@@ -292,9 +357,10 @@ def main(argv: list[str] | None = None) -> int:
         for n in names:
             r = analyse(a, n)
             _, zt = draw_z(a[f"{n}_c"].sum(axis=-1), r["dof"])
+            se0 = 100 * np.sqrt(2 / (r["runs"] * a["z0"].shape[1]))
             t, ad = r["time_avg"], r["adjusted"]
             print(f"| {sd} | {n}-state | {100 * r['in_band']:.0f} % | {t['excess_pct']:+.2f} % ± {t['se_pct']:.2f} % "
-                  f"| {zt:+.1f} | {r['init_excess_pct']:+.2f} % ± {100 * np.sqrt(2 / (r['runs'] * 20)):.2f} % "
+                  f"| {zt:+.1f} | {r['init_excess_pct']:+.2f} % ± {se0:.2f} % "
                   f"| {ad['excess_pct']:+.2f} % ± {ad['se_pct']:.2f} % | {r['max_epoch_nees']:.0f} "
                   f"| {r['top'][10]['share_pct_of_dof']:+.3f} % |")
             out["draws"].setdefault(sd, {})[n] = r
@@ -339,6 +405,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"with the pooled adjusted excess ({mean:+.3f} % of dof, {shift:.2f} of an epoch's sigma at "
               f"{args.runs} runs) the fraction falls below 95 % in {100 * shifted['p_below_95']:.1f} % of draws; "
               f"observed in {sum(out['draws'][sd][n]['in_band'] < 0.95 for sd in seeds)} of {len(seeds)}")
+    for label, chosen in (("the draws", seeds), ("replayed", parse_seeds(args.replay) if args.replay else [])):
+        if chosen:
+            g = generator_check(chosen, args.runs, dict(zip(seeds, draws, strict=True)))
+            out[f"generator_{label}"] = g
+            print(f"\ngenerator, {label} (seeds {chosen[0]}..{chosen[-1]}): per-state means of z0², χ² {g['sum']:.0f} "
+                  f"on {g['dof']} dof, p {g['p']:.3f}")
     if args.json:
         print(json.dumps(out, indent=1, default=float))
     return 0
