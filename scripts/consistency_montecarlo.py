@@ -2,6 +2,7 @@
 
     python scripts/consistency_montecarlo.py                 # 10,000 runs each (about 10 min)
     python scripts/consistency_montecarlo.py --runs 1000 --truth nonlinear
+    python scripts/consistency_montecarlo.py --truth linear --seeds 1-200   # how often each criterion holds
 
 For each truth and filter, with every run counted (none is dropped as diverged):
 
@@ -84,11 +85,11 @@ def null_columns(r) -> dict:
 
 
 def markdown(rows: list[dict]) -> str:
-    out = ["| truth | filter | runs | diverged | full-state NEES in its 99 % band | MC σ in its 99 % band "
+    out = ["| seed | truth | filter | runs | diverged | full-state NEES in its 99 % band | MC σ in its 99 % band "
            "| MC σ / covariance σ, mean (max) | gated | time-averaged NEES − dof | a consistent filter below 95 % "
-           "| largest epoch |z| (99 % simultaneous limit) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| largest epoch |z| (99 % simultaneous limit) |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        out.append(f"| {r['truth']} | {r['filter']}-state | {r['runs']} | {r['diverged']} "
+        out.append(f"| {r['seed']} | {r['truth']} | {r['filter']}-state | {r['runs']} | {r['diverged']} "
                    f"| {100 * r['full_nees_inside']:.0f} % of epochs | {100 * r['sigma_inside']:.0f} % of epochs "
                    f"| {r['sigma_ratio_mean']:.3f} ({r['sigma_ratio_max']:.3f}) | {r['gated']} "
                    f"| {r['time_avg_excess_pct']:+.2f} % ± {r['time_avg_se_pct']:.2f} % "
@@ -97,23 +98,50 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def criteria_summary(rows: list[dict]) -> str:
+    """Per truth and filter over several draws: how many met each criterion."""
+    out = ["| truth | filter | draws | full-state NEES ≥ 95 % of epochs in band | a consistent filter's rate "
+           "| every epoch in the simultaneous 99 % band | time-averaged NEES within 2.58 σ |",
+           "|---|---|---|---|---|---|---|"]
+    for key in dict.fromkeys((r["truth"], r["filter"]) for r in rows):
+        rs = [r for r in rows if (r["truth"], r["filter"]) == key]
+        met = sum(r["full_nees_inside"] >= 0.95 for r in rs)
+        rate = float(np.mean([r["consistent_below_95"] for r in rs]))
+        simul = sum(r["max_abs_z"] <= r["simultaneous_z99"] for r in rs)
+        avg = sum(abs(r["time_avg_z"]) <= 2.5758 for r in rs)
+        out.append(f"| {key[0]} | {key[1]}-state | {len(rs)} | {met} | misses in {100 * rate:.1f} % of draws "
+                   f"| {simul} | {avg} |")
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=10_000)
     ap.add_argument("--truth", choices=("linear", "nonlinear", "both"), default="both")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--seeds", metavar="A-B", help="several draws (e.g. 1-100): every row, then how many met each "
+                    "criterion")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    s = config.load(overrides={"sim.seed": args.seed})
+    if args.seeds:
+        a, _, b = args.seeds.partition("-")
+        seeds = list(range(int(a), int(b or a) + 1))
+    else:
+        seeds = [args.seed]
     rows = []
-    for truth in (("linear", "nonlinear") if args.truth == "both" else (args.truth,)):
-        t0 = time.perf_counter()
-        res = run_montecarlo(s, args.runs, truth, list(DESIGNS.values()))
-        print(f"{truth}: {args.runs} runs in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-        rows += [row(truth, r) for r in res.values()]
+    for seed in seeds:
+        s = config.load(overrides={"sim.seed": seed})
+        for truth in (("linear", "nonlinear") if args.truth == "both" else (args.truth,)):
+            t0 = time.perf_counter()
+            res = run_montecarlo(s, args.runs, truth, list(DESIGNS.values()))
+            print(f"{truth}, seed {seed}: {args.runs} runs in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+            rows += [{"seed": seed, **row(truth, r)} for r in res.values()]
     print(f"filter model {s.filter.model}, truth model {s.truth.model}, reduced filters "
-          f"{s.filter.reduced_treatment}, seed {args.seed}")
+          f"{s.filter.reduced_treatment}, seed{'s' if len(seeds) > 1 else ''} {args.seeds or args.seed}")
     print(markdown(rows))
+    if len(seeds) > 1:
+        print()
+        print(criteria_summary(rows))
     if args.json:
         print(json.dumps(rows, indent=1))
     return 0
