@@ -124,7 +124,8 @@ def analyse(a: dict, name: str) -> dict:
     # tails, pooled over the epochs after the first
     pooled = later.ravel()
     res["tails"] = [{"p": p, "threshold": float(chi2.isf(p, n)), "observed": int((pooled > chi2.isf(p, n)).sum()),
-                     "expected": p * pooled.size} for p in TAILS]
+                     "runs": int((later > chi2.isf(p, n)).any(axis=1).sum()), "expected": p * pooled.size}
+                    for p in TAILS]
     res["var_over_2dof"] = float(np.mean(later.var(axis=0, ddof=1)) / (2 * n))
     res["first_epoch"] = {"mean": float(q[:, 0].mean()), "se": float(q[:, 0].std(ddof=1) / np.sqrt(runs)),
                           "var_over_2dof": float(q[:, 0].var(ddof=1) / (2 * n))}
@@ -160,6 +161,14 @@ def analyse(a: dict, name: str) -> dict:
                          "share_pct_of_dof": float(100 * np.sum(avg[sel] - n) / runs / n)}
                      for g, sel in groups.items()}
     res["corr_init"] = float(np.corrcoef(init, avg)[0, 1])
+    # runs that gated: their NEES before the first gated component against from it on
+    g = a[f"{name}_gated"][:, 1:] > 0
+    first = np.where(g.any(axis=1), g.argmax(axis=1), -1)
+    sel = np.flatnonzero((first >= 1) & (first < later.shape[1] - 1))  # an update before it and one after
+    before = [later[i, :first[i]].mean() for i in sel]
+    after = [later[i, first[i]:].mean() for i in sel]
+    res["gated_before_after"] = {"runs": len(sel), "before": float(np.mean(before)) if sel.size else None,
+                                 "after": float(np.mean(after)) if sel.size else None}
     names = list(a["names"][a["index"][name]])
     # the split over states: time-averaged share, in % of dof
     per_run = c[:, 1:].mean(axis=1)  # (runs, n): each state's share, time-averaged per run
@@ -179,6 +188,7 @@ def analyse(a: dict, name: str) -> dict:
     adj = avg - X @ beta
     resid = avg - avg.mean() - Xc @ beta
     se_adj = float(resid.std(ddof=X.shape[1] + 1) / np.sqrt(runs))
+    res["control_coefficients"] = dict(zip(list(a["names"]), beta.round(3).tolist(), strict=True))
     res["adjusted"] = {"mean": float(adj.mean()), "se": se_adj, "excess_pct": float(100 * (adj.mean() / n - 1)),
                        "se_pct": 100 * se_adj / n, "r2": float(1 - resid.var() / avg.var())}
     return res
@@ -194,8 +204,9 @@ def report(r: dict) -> str:
              f"{r['first_epoch']['se']:.2f} (variance / 2 dof {r['first_epoch']['var_over_2dof']:.2f}); "
              f"epochs in the 99 % band {100 * r['in_band']:.0f} %; the initial errors' chi2(20), mean over "
              f"runs {r['init_excess_pct']:+.2f} % of 20",
-             "| upper tail p | NEES above | observed | expected |", "|---|---|---|---|"]
-    lines += [f"| {x['p']:.0e} | {x['threshold']:.1f} | {x['observed']} | {x['expected']:.1f} |" for x in r["tails"]]
+             "| upper tail p | NEES above | observed (in how many runs) | expected |", "|---|---|---|---|"]
+    lines += [f"| {x['p']:.0e} | {x['threshold']:.1f} | {x['observed']} ({x['runs']}) | {x['expected']:.1f} |"
+              for x in r["tails"]]
     lines.append("| runs | time-averaged NEES | their share of the draw's mean, % of dof |\n|---|---|---|")
     lines += [f"| {g} | {v['runs']} | {v['time_avg']:.2f} | {v['share_pct_of_dof']:+.3f} |" if v["runs"]
               else f"| {g} | 0 | - | - |" for g, v in r["groups"].items()]
@@ -205,10 +216,17 @@ def report(r: dict) -> str:
                  f"the bottom 100 {r['bottom_100_share_pct_of_dof']:+.3f} %; the largest NEES at any epoch "
                  f"{r['max_epoch_nees']:.0f} (the top 10 runs' averages {top[10]['time_avg']})")
     lines.append(f"correlation of the time average with the initial errors' chi2: {r['corr_init']:+.3f}")
+    gb = r["gated_before_after"]
+    if gb["runs"]:
+        lines.append(f"the {gb['runs']} runs that gated (with an update before and after the first gated one): "
+                     f"time-averaged NEES {gb['before']:.2f} before it, {gb['after']:.2f} from it on")
     lines.append("split of the time-averaged NEES over the states (sum = the mean; a consistent filter's "
                  "group has the mean of its state count): " + ", ".join(
                      f"{g} {v['mean']:.3f} ± {v['se']:.3f} (of {v['states']})" for g, v in r["split"].items()))
     lines.append("per state: " + ", ".join(f"{k} {m:.3f}±{e:.3f}" for k, (m, e) in r["split_states"].items()))
+    top_beta = sorted(r["control_coefficients"].items(), key=lambda kv: -abs(kv[1]))[:8]
+    lines.append("control coefficients (NEES per unit of z0², largest): "
+                 + ", ".join(f"{k} {v:.2f}" for k, v in top_beta))
     ad = r["adjusted"]
     lines.append(f"time-averaged NEES adjusted for the draw's initial errors (control variates, R² "
                  f"{ad['r2']:.2f}): {ad['mean']:.3f} ± {ad['se']:.3f} "
