@@ -369,18 +369,19 @@ def main(argv: list[str] | None = None) -> int:
         f"; the laser's {args.jacobian_at_truth} Jacobian rows at the true state (oracle)"
         if args.jacobian_at_truth else ""))
     print("\n| seed | filter | epochs in 99 % band | time-averaged NEES − dof | z | initial errors' chi2 − 20 "
-          "| adjusted for them | largest NEES at an epoch | the top 10 runs' share |\n"
-          "|---|---|---|---|---|---|---|---|---|")
+          "| adjusted for them | largest NEES at an epoch | the top 10 runs' share | updates out of band (from 0) |\n"
+          "|---|---|---|---|---|---|---|---|---|---|")
     for sd, a in zip(seeds, draws, strict=True):
         for n in names:
             r = analyse(a, n)
-            _, zt = draw_z(a[f"{n}_c"].sum(axis=-1), r["dof"])
+            z, zt = draw_z(a[f"{n}_c"].sum(axis=-1), r["dof"])
+            outside = np.flatnonzero(np.abs(z) > 2.5758).tolist()  # updates out of the 99 % band, from 0
             se0 = 100 * np.sqrt(2 / (r["runs"] * a["z0"].shape[1]))
             t, ad = r["time_avg"], r["adjusted"]
             print(f"| {sd} | {n}-state | {100 * r['in_band']:.0f} % | {t['excess_pct']:+.2f} % ± {t['se_pct']:.2f} % "
                   f"| {zt:+.1f} | {r['init_excess_pct']:+.2f} % ± {se0:.2f} % "
                   f"| {ad['excess_pct']:+.2f} % ± {ad['se_pct']:.2f} % | {r['max_epoch_nees']:.0f} "
-                  f"| {r['top'][10]['share_pct_of_dof']:+.3f} % |")
+                  f"| {r['top'][10]['share_pct_of_dof']:+.3f} % | {', '.join(map(str, outside)) or '-'} |")
             out["draws"].setdefault(sd, {})[n] = r
             if args.detail:
                 print(report(r))
