@@ -12,7 +12,10 @@ For each truth and filter, with every run counted (none is dropped as diverged):
   filter carries lies inside its two-sided 99 % chi-square band;
 * sigma: the fraction of epochs (after the first update) whose Monte-Carlo sample variance of
   the calibration error is inside the two-sided 99 % chi-square band of the covariance
-  analysis's true sigma (the sampling band of N runs), and the largest MC / covariance ratio;
+  analysis's true sigma (the sampling band of N runs), whether every epoch is inside its
+  simultaneous band (each epoch's at 1 - 0.01 / M, so that a consistent filter leaves it in at
+  most 1 % of draws however its epochs are correlated: "along the whole sortie"), and the
+  largest MC / covariance ratio;
 * gated: innovation components rejected, over all runs and epochs;
 * what the full-state NEES fraction means: a run's NEES is correlated from update to update,
   so one draw moves every epoch together and the fraction of epochs in band is one sample.
@@ -64,6 +67,8 @@ def row(truth: str, r) -> dict:
         "diverged": int(r.diverged.sum()),
         "full_nees_inside": r.fraction_inside("full_post"), "pos_nees_inside": r.fraction_inside("pos_post"),
         "sigma_inside": float(sigma_inside(r.err_post_deg[:, m], r.cov_true_post_deg[m]).mean()),
+        "sigma_all_inside_simultaneous": bool(sigma_inside(r.err_post_deg[:, m], r.cov_true_post_deg[m],
+                                                           1 - 0.01 / len(r.cov_true_post_deg[m])).all()),
         "sigma_ratio_max": float(ratio.max()), "sigma_ratio_mean": float(ratio.mean()),
         "claimed_over_true_min": float((r.cov_claimed_post_deg[m] / r.cov_true_post_deg[m]).min()),
         "gated": int(r.gated.sum()),
@@ -101,16 +106,18 @@ def markdown(rows: list[dict]) -> str:
 def criteria_summary(rows: list[dict]) -> str:
     """Per truth and filter over several draws: how many met each criterion."""
     out = ["| truth | filter | draws | full-state NEES ≥ 95 % of epochs in band | a consistent filter's rate "
-           "| every epoch in the simultaneous 99 % band | time-averaged NEES within 2.58 σ |",
-           "|---|---|---|---|---|---|---|"]
+           "| every epoch in the simultaneous 99 % band | time-averaged NEES within 2.58 σ "
+           "| MC σ: every epoch in its simultaneous 99 % band |",
+           "|---|---|---|---|---|---|---|---|"]
     for key in dict.fromkeys((r["truth"], r["filter"]) for r in rows):
         rs = [r for r in rows if (r["truth"], r["filter"]) == key]
         met = sum(r["full_nees_inside"] >= 0.95 for r in rs)
         rate = float(np.mean([r["consistent_below_95"] for r in rs]))
         simul = sum(r["max_abs_z"] <= r["simultaneous_z99"] for r in rs)
         avg = sum(abs(r["time_avg_z"]) <= 2.5758 for r in rs)
+        sig = sum(r["sigma_all_inside_simultaneous"] for r in rs)
         out.append(f"| {key[0]} | {key[1]}-state | {len(rs)} | {met} | misses in {100 * rate:.1f} % of draws "
-                   f"| {simul} | {avg} |")
+                   f"| {simul} | {avg} | {sig} |")
     return "\n".join(out)
 
 
