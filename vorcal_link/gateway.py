@@ -578,8 +578,8 @@ def warm_up(pipeline: Pipeline) -> None:
     from .estimator import system_matrix_for
     from .measurements import expected_measurement
 
-    st = pipeline.station
-    pipeline._discretise(system_matrix_for(pipeline.s, st.lat, 60.0, 0.0, 0.0, 0.35), pipeline.s.filter.step_s)
+    pipeline._discretise(system_matrix_for(pipeline.s, pipeline.station.lat, 60.0, 0.0, 0.0, 0.35),
+                         pipeline.s.filter.step_s)
     for tr in pipeline.tracks.values():
         f = copy.deepcopy(tr.filt)
         st = f.station

@@ -212,4 +212,4 @@ def plot_profile(name: str, f: dict, tol: float, path: Path) -> None:
     # fixed margins, those tight_layout finds for this figure (with room for wider tick labels):
     # tight_layout measures every text first, a third of the figure's cost
     fig.subplots_adjust(left=0.095, right=0.983, top=0.92, bottom=0.13)
-    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
+    report.save_png(fig, path)

@@ -91,17 +91,17 @@ def load_plotting(skip_docs: bool = False) -> None:
     own docstring (``matplotlib.artist.kwdoc``), over a quarter of this import's CPU. A stub
     stands in for kwdoc during the import, and the real one is put back after it.
     """
+    artist = kwdoc = None
     if skip_docs and "matplotlib.figure" not in sys.modules:
         import matplotlib.artist as artist
 
         kwdoc, artist.kwdoc = artist.kwdoc, _no_kwdoc
-        try:
-            import matplotlib.backends.backend_agg
-            import matplotlib.figure  # noqa: F401
-        finally:
+    try:
+        import matplotlib.backends.backend_agg
+        import matplotlib.figure  # noqa: F401
+    finally:
+        if artist is not None:
             artist.kwdoc = kwdoc
-    import matplotlib.backends.backend_agg  # noqa: F401
-    import matplotlib.figure  # noqa: F401
 
 
 def _no_kwdoc(artist: Any) -> str:
@@ -115,6 +115,15 @@ def plain_log_labels(axis: Any) -> None:
 
     axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     axis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:g}" if f"{v:.0e}"[0] in "25" else ""))
+
+
+PNG_DPI = 110
+
+
+def save_png(fig: Any, path: Any) -> None:
+    """Write ``fig`` as every command's PNGs are written: 110 dpi, zlib level 1 (the same
+    pixels as the default level 6, in about a tenth more bytes and a sixth less time)."""
+    fig.savefig(path, dpi=PNG_DPI, pil_kwargs={"compress_level": 1})
 
 
 def subplots(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float] | None = None, **kw: Any):

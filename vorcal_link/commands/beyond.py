@@ -299,4 +299,4 @@ def figure(rows: list[dict], path: Path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     report.plain_log_labels(ax.yaxis)
     ax.legend(fontsize=7, ncol=2, loc="lower left")
-    fig.savefig(path, dpi=110)
+    report.save_png(fig, path)

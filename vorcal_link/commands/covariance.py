@@ -123,4 +123,4 @@ def plot_covariance(columns: dict[str, dict[str, np.ndarray]], path) -> None:
         a.grid(True, alpha=0.3)
         a.legend(fontsize=7, ncol=3)
     fig.subplots_adjust(left=0.09, right=0.98, top=0.96, bottom=0.05, hspace=0.3)  # tight_layout: +0.4 s
-    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
+    report.save_png(fig, path)

@@ -174,5 +174,5 @@ def plot_trend(ident: str, name: str, rows, path: Path) -> Path:
     axes[-1].set_xlabel("sortie (UTC)")
     fig.autofmt_xdate()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    report.save_png(fig, path)
     return path

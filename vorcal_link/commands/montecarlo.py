@@ -209,7 +209,7 @@ def plot_montecarlo(results: dict[str, dict], path) -> None:
     axes[-1, 0].set_xlabel("aircraft position from the station (bearing)")
     fig.subplots_adjust(left=0.08, right=0.98, top=1 - 0.35 / fig.get_figheight(), bottom=0.5 / fig.get_figheight(),
                         hspace=0.35)  # fixed margins: tight_layout costs more than the plot
-    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
+    report.save_png(fig, path)
 
 
 def compass_ticks(bearing_deg: np.ndarray, swept_deg: np.ndarray) -> tuple[np.ndarray, list[str]]:

@@ -752,7 +752,7 @@ def plot_fig6(a: dict[str, Any], path: Path) -> None:
     lines = ax.get_lines() + ax2.get_lines()
     ax.legend(lines, [line.get_label() for line in lines], fontsize=8, loc="upper right")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    report.save_png(fig, path)
 
 
 def plot_fig7(a: dict[str, Any], path: Path) -> None:
@@ -779,7 +779,7 @@ def plot_fig7(a: dict[str, Any], path: Path) -> None:
     ax.set_xlabel("aircraft position from the station (two circuits)")
     fig.suptitle("Fig. 7: calibration error by covariance analysis")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    report.save_png(fig, path)
 
 
 FIG9 = (("range", "(a) range noise σ (m)", "range_sigma_m"), ("speed", "(b) speed (m/s)", "speed_mps"),
@@ -800,7 +800,7 @@ def plot_fig9(n: dict[str, Any], path: Path) -> None:
         ax.legend(fontsize=8)
     fig.suptitle(f"Fig. 9: sensitivity, optimal gains, σ_cal after {g(n['scenario']['sensitivity_circuits'])} circuits")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    report.save_png(fig, path)
 
 
 def plot_heading(n: dict[str, Any], arrays: dict[str, Any], path: Path) -> None:
@@ -829,7 +829,7 @@ def plot_heading(n: dict[str, Any], arrays: dict[str, Any], path: Path) -> None:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    report.save_png(fig, path)
 
 
 def plot_outage(a: dict[str, Any], path: Path) -> None:
@@ -843,7 +843,7 @@ def plot_outage(a: dict[str, Any], path: Path) -> None:
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    report.save_png(fig, path)
 
 
 def plot_reduced(n: dict[str, Any], path: Path) -> None:
@@ -861,5 +861,5 @@ def plot_reduced(n: dict[str, Any], path: Path) -> None:
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize=8, title="dropped state treated as")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    report.save_png(fig, path)
 

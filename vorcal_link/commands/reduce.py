@@ -176,7 +176,7 @@ def plot_picks(t: np.ndarray, curves: list[tuple[str, bool, np.ndarray, np.ndarr
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.12))
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    report.save_png(fig, path)
 
 
 def _plot_and_check(s, traj, iv, ref, r: dict[str, Any], k: int, path: Path, window: str) -> float:
