@@ -471,10 +471,43 @@ def _setup(s: Scenario, designs: list[FilterDesign], kind: str) -> tuple[_Setup,
     return _Setup(traj, epochs, bearing[epochs], rho[epochs], circuits, truth, per, truth_transitions), cov
 
 
+@dataclass
+class McPlan:
+    """What every run of one Monte Carlo shares, built before the first run: the schedule, the
+    covariance analysis it is compared with and each filter's models (:func:`plan_montecarlo`)."""
+
+    kind: str  # linear or nonlinear truth
+    designs: list[FilterDesign]
+    setup: _Setup
+    cov: dict[str, FilterResult]
+
+    def names(self) -> list[str]:
+        return [d.name for d in self.designs]
+
+    def curves(self, name: str) -> dict[str, np.ndarray]:
+        """Filter ``name``'s covariance sigma_cal (deg) at the update epochs, with where they are:
+        the McResult fields that do not depend on the runs."""
+        k, r = self.setup.epochs, self.cov[name]
+        return {"circuits": self.setup.circuits, "bearing_deg": np.degrees(self.setup.bearing),
+                "cov_claimed_prior_deg": r.cal_sigma_prior_deg[k], "cov_claimed_post_deg": r.cal_sigma_post_deg[k],
+                "cov_true_prior_deg": r.cal_sigma_true_prior_deg[k], "cov_true_post_deg": r.cal_sigma_true_post_deg[k]}
+
+
+def plan_montecarlo(s: Scenario, truth: str | None = None, designs: list[FilterDesign] | None = None) -> McPlan:
+    """The shared part of :func:`run_montecarlo` (``truth`` and ``designs`` as there), so that a
+    caller can use the covariance curves while the runs compute (the command's figure does)."""
+    kind = truth or s.truth.ins
+    if kind not in ("linear", "nonlinear"):
+        raise ValueError(f"unknown truth {kind!r} (linear or nonlinear)")
+    designs = designs or list(DESIGNS.values())
+    setup, cov = _setup(s, designs, kind)
+    return McPlan(kind, designs, setup, cov)
+
+
 def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = None,
                    designs: list[FilterDesign] | None = None, rng: np.random.Generator | None = None,
                    progress: Progress | None = None, sampling: str = "epochs",
-                   parallel: bool = True) -> dict[str, McResult]:
+                   parallel: bool | None = None, plan: McPlan | None = None) -> dict[str, McResult]:
     """Monte Carlo of ``runs`` (default ``sim.runs``) sorties for each design (default all).
 
     ``truth`` is ``linear`` (fixed gains on the linear error model, as the paper's DARE) or
@@ -483,19 +516,24 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
     ``np.random.default_rng(sim.seed)``; ``progress(fraction, what)`` is called as work is done.
     ``sampling`` chooses how the linear truth is drawn (see :func:`linear_sortie`). ``parallel``
     lets a chunk of runs be filtered in a forked process (Linux, one thread) while this one goes
-    on; the results are the same either way (tests/test_montecarlo.py).
+    on; the results are the same either way (tests/test_montecarlo.py). By default (None) only
+    the nonlinear truth forks: 1000 of its runs took 7.9 s forked against 10.9 s here, while the
+    linear truth's cheap chunks cost the child 1.6x their CPU in copied pages (0.27 s against
+    0.16 s for 1000 runs) for no gain in time, and leave no core for the plotting process. ``plan`` is this
+    scenario's :func:`plan_montecarlo` for the same truth and designs, if the caller has it.
     """
     runs = s.sim.runs if runs is None else int(runs)
-    kind = truth or s.truth.ins
-    if kind not in ("linear", "nonlinear"):
-        raise ValueError(f"unknown truth {kind!r} (linear or nonlinear)")
     if runs < 2:
         raise ValueError("a Monte Carlo needs at least 2 runs")
-    designs = designs or list(DESIGNS.values())
     rng = np.random.default_rng(s.sim.seed) if rng is None else rng
     report = progress or (lambda fraction, what: None)
-    report(0.0, "covariance analysis")
-    setup, cov = _setup(s, designs, kind)
+    if plan is None:
+        report(0.0, "covariance analysis")
+        plan = plan_montecarlo(s, truth, designs)
+    elif (truth or s.truth.ins) != plan.kind or (designs and [d.name for d in designs] != plan.names()):
+        raise ValueError("the plan was made for another truth or other filters")
+    kind, designs, setup = plan.kind, plan.designs, plan.setup
+    fork = kind == "nonlinear" if parallel is None else parallel
     M = len(setup.epochs)
     threshold = kalman.gate_threshold(s.filter.gate_probability)
     acc = {d.name: _Accumulator(runs, M, setup.filters[d.name]["S"].shape[0], setup.filters[d.name]["D"].shape[1])
@@ -556,7 +594,7 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
             assert np.array_equal(sortie_epochs(data), setup.epochs), "sortie and analysis schedules differ"
             x = data.x_true[:, setup.epochs]
         done += 1
-        if parallel and background is None and i < len(chunks) - 1 and _Forked.available():
+        if fork and background is None and i < len(chunks) - 1 and _Forked.available():
             background = _Forked(partial(filter_chunk, a, b, x, y, data, False))
             continue
         for name, st in zip((d.name for d in designs), filter_chunk(a, b, x, y, data, True), strict=True):
@@ -564,7 +602,7 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
         collect()
     collect()
     tick("done", 0.0)
-    return {d.name: acc[d.name].result(d.name, kind, setup, cov[d.name]) for d in designs}
+    return {d.name: acc[d.name].result(d.name, plan) for d in designs}
 
 
 @dataclass
@@ -663,7 +701,8 @@ class _Accumulator:
             self.nees[key][rows] = v
         self.gated += st.gated
 
-    def result(self, name: str, kind: str, st: _Setup, r: FilterResult) -> McResult:
+    def result(self, name: str, plan: McPlan) -> McResult:
+        st, r = plan.setup, plan.cov[name]
         k = st.epochs
 
         def pos_sigma(run: analysis.CovarianceRun, w: str) -> np.ndarray:
@@ -671,15 +710,13 @@ class _Accumulator:
             return np.sqrt(np.stack([P[:, 0, 0], P[:, 1, 1]], axis=-1))
 
         return McResult(
-            name=name, truth=kind, n=self.n, epochs=k, t=st.traj.t[k], bearing_deg=np.degrees(st.bearing),
-            ground_range_m=st.ground_range, circuits=st.circuits,
+            name=name, truth=plan.kind, n=self.n, epochs=k, t=st.traj.t[k], ground_range_m=st.ground_range,
             err_prior_deg=calibration_error_deg(self.e["prior"], st.bearing, st.ground_range),
             err_post_deg=calibration_error_deg(self.e["post"], st.bearing, st.ground_range),
             pos_err_prior_m=self.e["prior"], pos_err_post_m=self.e["post"],
             nees_pos_prior=self.nees["pos_prior"], nees_pos_post=self.nees["pos_post"],
             nees_full_prior=self.nees["full_prior"], nees_full_post=self.nees["full_post"],
-            cov_claimed_prior_deg=r.cal_sigma_prior_deg[k], cov_claimed_post_deg=r.cal_sigma_post_deg[k],
-            cov_true_prior_deg=r.cal_sigma_true_prior_deg[k], cov_true_post_deg=r.cal_sigma_true_post_deg[k],
+            **plan.curves(name),
             pos_sigma_claimed_prior_m=pos_sigma(r.claimed, "prior"),
             pos_sigma_claimed_post_m=pos_sigma(r.claimed, "post"),
             pos_sigma_true_prior_m=pos_sigma(r.true, "prior"),

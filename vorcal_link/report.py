@@ -118,12 +118,22 @@ def plain_log_labels(axis: Any) -> None:
 
 
 PNG_DPI = 110
+PNG_OPTIONS = {"compress_level": 1}
 
 
 def save_png(fig: Any, path: Any) -> None:
     """Write ``fig`` as every command's PNGs are written: 110 dpi, zlib level 1 (the same
     pixels as the default level 6, in about a tenth more bytes and a sixth less time)."""
-    fig.savefig(path, dpi=PNG_DPI, pil_kwargs={"compress_level": 1})
+    fig.savefig(path, dpi=PNG_DPI, pil_kwargs=dict(PNG_OPTIONS))
+
+
+def save_rendered_png(fig: Any, path: Any) -> None:
+    """Write what ``fig``'s Agg canvas already holds, as :func:`save_png` would have rendered it
+    (the figure at PNG_DPI): the canvas is not drawn again."""
+    import matplotlib.image
+
+    matplotlib.image.imsave(path, fig.canvas.buffer_rgba(), format="png", origin="upper", dpi=fig.dpi,
+                            pil_kwargs=dict(PNG_OPTIONS))
 
 
 def subplots(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float] | None = None, **kw: Any):
