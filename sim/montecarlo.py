@@ -46,7 +46,7 @@ from functools import partial
 import numpy as np
 
 from vorcal_link import analysis, kalman, model
-from vorcal_link.analysis import FilterResult
+from vorcal_link.analysis import FilterResult, interval_transitions
 from vorcal_link.chisquare import chi2_isf
 from vorcal_link.config import Scenario
 from vorcal_link.estimator import ErrorStateFilter
@@ -204,25 +204,6 @@ def calibration_error_deg(e_pos: np.ndarray, bearing: np.ndarray, ground_range: 
     (-sin psi e_N + cos psi e_E) / rho, psi the true bearing (rad), rho the horizontal range."""
     cross = -np.sin(bearing) * e_pos[..., 0] + np.cos(bearing) * e_pos[..., 1]
     return np.degrees(cross / ground_range)
-
-
-def interval_transitions(Phi: np.ndarray, Qd: np.ndarray, epochs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Transition and process noise (M, n, n) from the previous update (step 0 for the first)
-    to each update step, composed from the per-step Phi_k, Qd_k (loop over time, shared):
-
-        Phi_m = Phi_{k_m - 1} ... Phi_{k_{m-1}},   Q <- Phi_k Q Phi_k^T + Qd_k step by step.
-    """
-    n = Phi.shape[-1]
-    out_Phi, out_Q = np.empty((len(epochs), n, n)), np.empty((len(epochs), n, n))
-    prev = 0
-    for m, k in enumerate(epochs):
-        F, Q = np.eye(n), np.zeros((n, n))
-        for j in range(prev, k):
-            F = Phi[j] @ F
-            Q = Phi[j] @ Q @ Phi[j].T + Qd[j]
-        out_Phi[m], out_Q[m] = F, 0.5 * (Q + Q.T)
-        prev = k
-    return out_Phi, out_Q
 
 
 def sensor_noise(s: Scenario, shape: tuple[int, ...], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -436,36 +417,29 @@ class _Setup:
 
 
 def _setup(s: Scenario, designs: list[FilterDesign], kind: str) -> tuple[_Setup, dict[str, FilterResult]]:
+    """The schedule, the geometry and each filter's models at the update epochs, with the
+    covariance analysis there (``cov``: one row per epoch, gains keyed by epoch)."""
     traj = generate(s, s.filter.step_s)
     epochs = np.flatnonzero(analysis.availability(s, traj).any(axis=1))
     bearing, rho = traj.bearing_from(model.Station.from_scenario(s))
     truth = full_series(s, traj, s.truth.model)
-    cov = analysis.analyse(s, traj, designs, truth=truth)
-    composed: list[tuple[ModelSeries, tuple[np.ndarray, np.ndarray]]] = []
-
-    def transitions(ms: ModelSeries) -> tuple[np.ndarray, np.ndarray]:
-        """interval_transitions once per model: filters on the truth's dynamics share its arrays."""
-        for other, done in composed:
-            if other.Phi is ms.Phi and other.Qd is ms.Qd:
-                return done
-        composed.append((ms, interval_transitions(ms.Phi, ms.Qd, epochs)))
-        return composed[-1][1]
-
+    at = analysis.Epochs(epochs, len(traj.t))
+    cov = analysis.analyse(s, traj, designs, truth=truth, at=at)
     per = {}
     for d in designs:
         fs = cov[d.name].series
-        Phi, Qd = transitions(fs)
+        Phi, Qd = at.transitions(fs.Phi, fs.Qd)  # filters on the truth's dynamics share its composition
         claimed = cov[d.name].claimed
-        avail = cov[d.name].available[epochs]
+        avail = cov[d.name].available
         D, R = kalman.select_rows(fs.D[epochs], fs.R[epochs], avail)
         no_gain = np.zeros((fs.n, fs.D.shape[-2]))
         per[d.name] = {
             "design": d, "Phi": Phi, "Qd": Qd, "D": D, "R": R, "available": avail,
-            "P_prior": claimed.prior[epochs], "P_post": claimed.post[epochs],
-            "gains": np.stack([claimed.gains.get(k, no_gain) for k in epochs]), "S": state_selection(s, d),
-            "mask": gain_mask(s, d),
+            "P_prior": claimed.prior, "P_post": claimed.post,
+            "gains": np.stack([claimed.gains.get(m, no_gain) for m in range(len(epochs))]),
+            "S": state_selection(s, d), "mask": gain_mask(s, d),
         }
-    truth_transitions = transitions(truth) if kind == "linear" else None
+    truth_transitions = at.transitions(truth.Phi, truth.Qd) if kind == "linear" else None
     truth = truth if kind == "linear" else None
     circuits = analysis.bearing_progress(s, traj)[epochs] / 360.0
     return _Setup(traj, epochs, bearing[epochs], rho[epochs], circuits, truth, per, truth_transitions), cov
@@ -487,10 +461,10 @@ class McPlan:
     def curves(self, name: str) -> dict[str, np.ndarray]:
         """Filter ``name``'s covariance sigma_cal (deg) at the update epochs, with where they are:
         the McResult fields that do not depend on the runs."""
-        k, r = self.setup.epochs, self.cov[name]
+        r = self.cov[name]
         return {"circuits": self.setup.circuits, "bearing_deg": np.degrees(self.setup.bearing),
-                "cov_claimed_prior_deg": r.cal_sigma_prior_deg[k], "cov_claimed_post_deg": r.cal_sigma_post_deg[k],
-                "cov_true_prior_deg": r.cal_sigma_true_prior_deg[k], "cov_true_post_deg": r.cal_sigma_true_post_deg[k]}
+                "cov_claimed_prior_deg": r.cal_sigma_prior_deg, "cov_claimed_post_deg": r.cal_sigma_post_deg,
+                "cov_true_prior_deg": r.cal_sigma_true_prior_deg, "cov_true_post_deg": r.cal_sigma_true_post_deg}
 
 
 def plan_montecarlo(s: Scenario, truth: str | None = None, designs: list[FilterDesign] | None = None) -> McPlan:
@@ -706,7 +680,7 @@ class _Accumulator:
         k = st.epochs
 
         def pos_sigma(run: analysis.CovarianceRun, w: str) -> np.ndarray:
-            P = getattr(run, w)[k]
+            P = getattr(run, w)  # at the epochs
             return np.sqrt(np.stack([P[:, 0, 0], P[:, 1, 1]], axis=-1))
 
         return McResult(
