@@ -42,6 +42,7 @@ import signal
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -49,7 +50,6 @@ from vorcal_link import analysis, kalman, model
 from vorcal_link.analysis import FilterResult, interval_transitions
 from vorcal_link.chisquare import chi2_isf
 from vorcal_link.config import Scenario
-from vorcal_link.estimator import ErrorStateFilter
 from vorcal_link.filters import (
     DESIGNS,
     FilterDesign,
@@ -59,13 +59,14 @@ from vorcal_link.filters import (
     measurement_blocks,
     state_selection,
 )
-from vorcal_link.measurements import GnssPosition, GnssVelocity, Nav, fix_offset
 from vorcal_link.trajectory import Trajectory
 
 from . import sensors
-from .sortie import SortieData, simulate
 from .trajectory import generate
 from .truth import psd_sqrt, sample_linear_errors
+
+if TYPE_CHECKING:
+    from .sortie import SortieData
 
 CHUNK_RUNS = 500
 """Runs drawn at a time: a simulated sortie (nonlinear truth, or the linear truth at every step)
@@ -365,6 +366,9 @@ def nonlinear_filter(s: Scenario, design: FilterDesign, data: SortieData, Phi: n
     Returns x_hat prior and post (runs, M, n), the filter's P prior and post (runs, M, n, n)
     and the accepted mask (runs, M, m); rows not measured at an epoch count as accepted.
     """
+    from vorcal_link.estimator import ErrorStateFilter  # the nonlinear truth's modules: not for a linear one
+    from vorcal_link.measurements import GnssPosition, GnssVelocity, Nav, fix_offset
+
     epochs = sortie_epochs(data)
     runs, M = data.runs, len(epochs)
     f = ErrorStateFilter(s, design, runs=runs)
@@ -564,6 +568,8 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
             x, y = linear_sortie(s, setup.traj, setup.epochs, b - a, rng, sampling, setup.truth,
                                  setup.truth_transitions)
         else:
+            from .sortie import simulate
+
             data = simulate(s, b - a, rng, truth="nonlinear")
             assert np.array_equal(sortie_epochs(data), setup.epochs), "sortie and analysis schedules differ"
             x = data.x_true[:, setup.epochs]
