@@ -323,14 +323,15 @@ def linear_filter(y: np.ndarray, Phi: np.ndarray, Qd: np.ndarray, D: np.ndarray,
     y = np.swapaxes(y, 0, 1)
     idx, P = np.zeros(0, int), np.zeros((0, n, n))  # runs with their own covariance
     own = []
+    if np.isfinite(threshold):  # the shared innovation variances, every epoch at once
+        S_shared = np.diagonal(kalman.gain(P_prior, D, R)[1], axis1=-2, axis2=-1)
     for m in range(M):
         x = x @ Phi[m].T
         P = Phi[m] @ P @ Phi[m].T + Qd[m]
         x_prior[m] = x
         nu = y[m] - x @ D[m].T
         if np.isfinite(threshold):
-            _, S = kalman.gain(P_prior[m], D[m], R[m])
-            accepted[m] = (nu**2 / np.diagonal(S) <= threshold) | unused[m]
+            accepted[m] = (nu**2 / S_shared[m] <= threshold) | unused[m]
             if idx.size:
                 _, S_own = kalman.gain(P, D[m], R[m])
                 accepted[m, idx] = (nu[idx] ** 2 / np.diagonal(S_own, axis1=-2, axis2=-1) <= threshold) | unused[m]
