@@ -338,3 +338,28 @@ def test_a_figure_rendered_ahead_is_the_png_a_full_draw_writes(tmp_path, monkeyp
     assert len(finished) == 1  # none of those took the frame
     scaled = {"20": far_off(inputs["20"])}
     assert montecarlo.McFigure(scaled).top["20"] > montecarlo.McFigure({"20": inputs["20"]}).top["20"]
+
+
+def test_the_plotting_import_puts_matplotlib_back_as_it_was():
+    """load_plotting(skip_docs=True), in a fresh interpreter: the stubs are gone after the
+    import, Artist.set still takes its keywords, and artists defined later get their own
+    generated set() with its signature."""
+    code = """
+import inspect
+from vorcal_link import report
+report.load_plotting(skip_docs=True)
+import matplotlib.artist as artist
+from matplotlib.lines import Line2D
+assert artist.kwdoc is not report._no_kwdoc
+assert artist.Artist.__dict__["_update_set_signature_and_docstring"].__func__ is not report._mark_set_generated
+line = Line2D([0, 1], [0, 1])
+line.set(color="red", linewidth=3)
+assert line.get_linewidth() == 3
+class Later(Line2D):
+    pass
+assert "linewidth" in inspect.signature(Later.set).parameters and "linewidth" in Later.set.__doc__
+print("ok")
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
