@@ -14,9 +14,20 @@ which can only raise the order or the scaling.
 
 It stands in for scipy.linalg.expm (the same algorithm) to avoid importing scipy.linalg, about
 0.2 s at every start of a command that discretises; tests/test_expm.py checks the two agree.
+
+:func:`expm_lower` runs the same algorithm on block lower-triangular matrices X = [[B, 0], [C, A]]
+(Van Loan's) kept as their three blocks, which every step preserves: a product is
+[[B B', 0], [C B' + A C', A A']], a 1-norm is the larger of the two block columns' column sums,
+and the Pade solve r = (V - U)^-1 (V + U) is block forward substitution, two n x n solves where
+the dense form factorises one 2n x 2n. Van Loan's B = -A^T makes every power's B block a
+transpose of its A block, so a product there takes three n x n products. The same norms choose
+the same order and scaling; only the cost differs, and exp(A) comes from A's powers alone, so
+the (much larger) exp(-A^T) never leaks into it through pivoting.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,20 +50,136 @@ PADE = {
 }
 
 
-def _norm1(A: np.ndarray) -> np.ndarray:
-    """The 1-norm of each matrix of a stack: its largest column sum of magnitudes."""
+@dataclass(frozen=True)
+class LowerBlocks:
+    """A stack of block lower-triangular matrices X = [[b, 0], [c, a]], held as its blocks b (k, p, p),
+    c (k, q, p) and a (k, q, q). It has what the algorithm asks of a matrix (@, +, -, a scalar *),
+    each from the blocks alone: XY = [[b b', 0], [c b' + a c', a a']].
+
+    Van Loan's matrix has b = -a^T, and then every polynomial P in it has P_b = +-P_a^T (even
+    powers +, odd ones -), since (-a^T)^k = (-1)^k (a^k)^T. ``b=None`` records that relation,
+    P_b = sign * P_a^T, and the b block is never computed: a product of two such (polynomials in
+    the same matrix commute) is b b' = s s' (a' a)^T = s s' (a a')^T, a sum of two with one sign
+    keeps it. Anything else (a sum of mixed signs, the Pade solve) works on b itself."""
+
+    b: np.ndarray | None
+    c: np.ndarray
+    a: np.ndarray
+    sign: float = 1.0  # b = sign * a^T where b is None
+
+    @property
+    def b_(self) -> np.ndarray:
+        """The b block, formed from a where it is implied."""
+        if self.b is not None:
+            return self.b
+        aT = np.swapaxes(self.a, -1, -2)
+        return aT if self.sign > 0 else -aT
+
+    def __matmul__(self, o: LowerBlocks) -> LowerBlocks:
+        if self.b is None and o.b is None:
+            # c b' = s' c a'^T: one product fewer, and no b b'
+            cb = self.c @ np.swapaxes(o.a, -1, -2)
+            ac = self.a @ o.c
+            c = ac + cb if o.sign > 0 else ac - cb
+            return LowerBlocks(None, c, self.a @ o.a, self.sign * o.sign)
+        b = o.b_
+        return LowerBlocks(self.b_ @ b, self.c @ b + self.a @ o.c, self.a @ o.a)
+
+    def _plus(self, o: LowerBlocks, op: np.ufunc) -> LowerBlocks:
+        """self + o or self - o (op np.add or np.subtract)."""
+        c, a = op(self.c, o.c), op(self.a, o.a)
+        if self.b is None and o.b is None:
+            if self.sign == o.sign:
+                return LowerBlocks(None, c, a, self.sign)
+            # b +- b' = s a^T -+ s a'^T = s (a -+ a')^T (V -+ U's b blocks): one sum, a transposed view
+            b = np.swapaxes((np.subtract if op is np.add else np.add)(self.a, o.a), -1, -2)
+            return LowerBlocks(b if self.sign > 0 else -b, c, a)
+        return LowerBlocks(op(self.b_, o.b_), c, a)
+
+    def __add__(self, o: LowerBlocks | int) -> LowerBlocks:
+        if isinstance(o, int) and o == 0:  # sum() starts from 0
+            return self
+        return self._plus(o, np.add)
+
+    __radd__ = __add__
+
+    def __sub__(self, o: LowerBlocks) -> LowerBlocks:
+        return self._plus(o, np.subtract)
+
+    def __mul__(self, k: float) -> LowerBlocks:
+        return LowerBlocks(None if self.b is None else self.b * k, self.c * k, self.a * k, self.sign)
+
+    __rmul__ = __mul__
+
+    def __getitem__(self, i) -> LowerBlocks:
+        return LowerBlocks(None if self.b is None else self.b[i], self.c[i], self.a[i], self.sign)
+
+
+def _eye(A: np.ndarray | LowerBlocks) -> np.ndarray | LowerBlocks:
+    """The identity of A's shape (one matrix, broadcast over the stack)."""
+    if isinstance(A, LowerBlocks):
+        p, q = A.c.shape[-1], A.a.shape[-1]
+        if p == q:
+            return LowerBlocks(None, np.zeros((q, p)), np.eye(q))  # I = +I^T
+        return LowerBlocks(np.eye(p), np.zeros((q, p)), np.eye(q))
+    return np.eye(A.shape[-1])
+
+
+def _column_sums(X: np.ndarray) -> np.ndarray:
+    """Each matrix's column sums (k, 1, n), as a product with a row of ones: far quicker than
+    X.sum(axis=-2) on a stack of small matrices."""
+    return np.ones(X.shape[:-2] + (1, X.shape[-2])) @ X
+
+
+def _norm1(A: np.ndarray | LowerBlocks) -> np.ndarray:
+    """The 1-norm of each matrix of a stack: its largest column sum of magnitudes (of a block
+    lower-triangular one: the first block column's sums run over b and c, the second's over a)."""
+    if isinstance(A, LowerBlocks):
+        absa = np.abs(A.a)
+        # where b = +-a^T is implied, |b|'s column sums are |a|'s row sums
+        b_sums = np.swapaxes(absa @ np.ones(absa.shape[-1:] + (1,)), -1, -2) if A.b is None else \
+            _column_sums(np.abs(A.b))
+        first = b_sums + _column_sums(np.abs(A.c))
+        return np.maximum(first.max(axis=(-2, -1)), _column_sums(absa).max(axis=(-2, -1)))
     return np.abs(A).sum(axis=-2).max(axis=-1)
 
 
-def _ell(A: np.ndarray, m: int) -> int:
-    """Extra halvings for r_m, the most any matrix of the stack needs: ceil(log2(alpha / u) / 2m) with
-    alpha = | |A|^(2m+1) |_1 / (|c_(2m+1)| |A|_1) and u = 2^-53 (Al-Mohy and Higham, eq. 5.3).
-    The norm of the non-negative power is exact from 2m+1 products of a row of ones with |A|."""
+def _abs_power_norm(A: np.ndarray | LowerBlocks, p: int) -> np.ndarray:
+    """| |A|^p |_1 of each matrix, exact (all terms are non-negative) from p products of a row of
+    ones with |A|; of a block lower-triangular one: [v, w] |X| = [v |b| + w |c|, w |a|]."""
+    if isinstance(A, LowerBlocks):
+        q = A.c.shape[-1]
+        absca = np.abs(np.concatenate([A.c, A.a], axis=-1))  # w [|c|, |a|] in one product
+        absb = np.swapaxes(absca[..., q:], -1, -2) if A.b is None else np.abs(A.b)
+        v = np.ones(A.c.shape[:-2] + (1, q))
+        w = np.ones(A.a.shape[:-2] + (1, A.a.shape[-1]))
+        for _ in range(p):
+            wca = w @ absca
+            v, w = v @ absb + wca[..., :q], wca[..., q:]
+        return np.maximum(v[..., 0, :].max(axis=-1), w[..., 0, :].max(axis=-1))
     absA = np.abs(A)
     v = np.ones(A.shape[:-1])[..., None, :]
-    for _ in range(2 * m + 1):
+    for _ in range(p):
         v = v @ absA
-    power = v[..., 0, :].max(axis=-1)
+    return v[..., 0, :].max(axis=-1)
+
+
+def _solve(L: np.ndarray | LowerBlocks, R: np.ndarray | LowerBlocks) -> np.ndarray | LowerBlocks:
+    """L^-1 R; for block lower-triangular ones by forward substitution, with n x n solves only:
+    [[L11, 0], [L21, L22]]^-1 R = [[X11, 0], [L22^-1 (R21 - L21 X11), L22^-1 R22]], X11 = L11^-1 R11
+    (one factorisation of L22 serves both of its right-hand sides)."""
+    if isinstance(L, LowerBlocks):
+        X11 = np.linalg.solve(L.b_, R.b_)
+        p = X11.shape[-1]
+        X2 = np.linalg.solve(L.a, np.concatenate([R.c - L.c @ X11, R.a], axis=-1))
+        return LowerBlocks(X11, X2[..., :p], X2[..., p:])
+    return np.linalg.solve(L, R)
+
+
+def _ell(A: np.ndarray | LowerBlocks, m: int) -> int:
+    """Extra halvings for r_m, the most any matrix of the stack needs: ceil(log2(alpha / u) / 2m) with
+    alpha = | |A|^(2m+1) |_1 / (|c_(2m+1)| |A|_1) and u = 2^-53 (Al-Mohy and Higham, eq. 5.3)."""
+    power = _abs_power_norm(A, 2 * m + 1)
     norm = _norm1(A)
     with np.errstate(divide="ignore", invalid="ignore"):
         value = np.ceil(np.log2(power / (ELL_C[m] * norm) / 2.0**-53) / (2 * m))
@@ -60,7 +187,7 @@ def _ell(A: np.ndarray, m: int) -> int:
     return max(int(value.max()), 0)
 
 
-def _pade(A: np.ndarray, powers: list[np.ndarray], m: int) -> np.ndarray:
+def _pade(A: np.ndarray | LowerBlocks, powers: list, m: int) -> np.ndarray | LowerBlocks:
     """r_m(A) for a stack from its even powers [I, A^2, A^4, A^6]: U holds the odd terms, V the
     even ones, r_m = (V - U)^-1 (V + U). Order 13 nests its sums to need no power above A^6."""
     b = PADE[m]
@@ -74,13 +201,14 @@ def _pade(A: np.ndarray, powers: list[np.ndarray], m: int) -> np.ndarray:
             powers.append(powers[2] @ powers[2])  # A^8
         U = A @ sum(b[2 * j + 1] * P for j, P in enumerate(powers))
         V = sum(b[2 * j] * P for j, P in enumerate(powers))
-    return np.linalg.solve(V - U, V + U)
+    return _solve(V - U, V + U)
 
 
-def _expm_chunk(A: np.ndarray) -> np.ndarray:
+def _expm_chunk(A: np.ndarray | LowerBlocks) -> np.ndarray | LowerBlocks:
     """Algorithm 5.1 of Al-Mohy and Higham for a few similar matrices (k, n, n) at once: one order
-    and one scaling, the ones the most demanding of them needs, serve them all."""
-    eye = np.eye(A.shape[-1])
+    and one scaling, the ones the most demanding of them needs, serve them all. Dense or in
+    blocks, the same steps: the same norms choose the same order and scaling."""
+    eye = _eye(A)
     A2 = A @ A
     A4 = A2 @ A2
     A6 = A4 @ A2
@@ -100,7 +228,7 @@ def _expm_chunk(A: np.ndarray) -> np.ndarray:
     d10 = float(_norm1(A4 @ A6).max()) ** (1 / 10)
     eta = min(max(d6, d8), max(d8, d10))
     s = max(int(np.ceil(np.log2(eta / THETA[13]))), 0) if eta > 0 else 0
-    s += _ell(A / 2.0**s, 13)
+    s += _ell(A * 2.0**-s, 13)
     h = 2.0**-s  # a power of two: scaling the powers by h^k is exact
     E = _pade(A * h, [eye, A2 * h**2, A4 * h**4, A6 * h**6], 13)
     for _ in range(s):
@@ -108,7 +236,8 @@ def _expm_chunk(A: np.ndarray) -> np.ndarray:
     return E
 
 
-# matrices per batch: 64 of 40 x 40 stay in cache (the nominal sortie's 1110 steps: 0.09 s, 0.16 s as one stack)
+# matrices per batch: 64 of 40 x 40 stay in cache (the nominal sortie's 1110 steps: 0.09 s, 0.16 s as one stack);
+# expm_lower takes the same batches, so that it makes the same choices
 CHUNK = 64
 
 
@@ -125,3 +254,36 @@ def expm(A: np.ndarray) -> np.ndarray:
     for i in range(0, len(flat), CHUNK):
         out[i:i + CHUNK] = _expm_chunk(flat[i:i + CHUNK])
     return out.reshape(A.shape)
+
+
+def expm_lower(b: np.ndarray | None, c: np.ndarray, a: np.ndarray
+               ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+    """exp(X) of block lower-triangular X = [[b, 0], [c, a]] (or a stack of them, with leading axes
+    that broadcast), returned as its blocks (E_b, E_c, E_a): exp(X) is block lower triangular too,
+    with E_b = exp(b) and E_a = exp(a). The algorithm of :func:`expm` step for step, each step on
+    the blocks, so it never forms a (p + q) x (p + q) product or solve.
+
+    ``b=None`` is Van Loan's b = -a^T, which makes every power's b block a transpose of its a
+    block (:class:`LowerBlocks`); its E_b = exp(-a^T) = exp(a)^-T is then not returned (None)."""
+    c, a = np.asarray(c, float), np.asarray(a, float)
+    b = None if b is None else np.asarray(b, float)
+    q = a.shape[-1]
+    p = q if b is None else b.shape[-1]
+    if a.shape[-2:] != (q, q) or c.shape[-2:] != (q, p) or (b is not None and b.shape[-2:] != (p, p)):
+        shapes = ", ".join(str(x.shape) for x in (b, c, a) if x is not None)
+        raise ValueError(f"expm_lower needs blocks b (p, p), c (q, p), a (q, q), got {shapes}")
+    if not all(np.isfinite(x).all() for x in (b, c, a) if x is not None):
+        raise ValueError("expm of a matrix with a non-finite entry")
+    stack = np.broadcast_shapes(*(x.shape[:-2] for x in (b, c, a) if x is not None))
+
+    def flat(x: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(x, stack + x.shape[-2:]).reshape((-1,) + x.shape[-2:])
+
+    X = LowerBlocks(None if b is None else flat(b), flat(c), flat(a), -1.0)
+    out = [None if b is None else np.empty_like(X.b), np.empty_like(X.c), np.empty_like(X.a)]
+    for i in range(0, len(X.a), CHUNK):
+        E = _expm_chunk(X[i:i + CHUNK])
+        if b is not None:
+            out[0][i:i + CHUNK] = E.b
+        out[1][i:i + CHUNK], out[2][i:i + CHUNK] = E.c, E.a
+    return tuple(None if x is None else x.reshape(stack + x.shape[-2:]) for x in out)

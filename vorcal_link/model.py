@@ -21,7 +21,7 @@ import numpy as np
 
 from . import geometry
 from .config import Scenario
-from .expm import expm
+from .expm import expm_lower
 
 STATES: tuple[str, ...] = (
     # x1: INS errors
@@ -238,11 +238,12 @@ def discretize(A: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np
 
     expm([[-A^T, 0], [Q^T, A]] dt) = [[., 0], [(Phi^-1 Qd)^T, Phi]], so Phi and Qd come from one
     matrix exponential, exact for A and Q constant over the step. This is the transpose of the
-    usual [[-A, Q], [0, A^T]]: the same exponential, but its rounding lands less on Phi, where
-    the -A block grows like exp(dt / T) (the 5 s baro state): against a long-double reference
-    Phi over 30 s is good to 8e-12 instead of 2e-10 (tests/test_expm.py). The exponential is
-    scaling and squaring with Pade (:mod:`vorcal_link.expm`, scipy.linalg.expm's algorithm,
-    without importing scipy.linalg), and it takes a stack.
+    usual [[-A, Q], [0, A^T]]: the same exponential, block lower triangular. It is taken in its
+    blocks (:func:`vorcal_link.expm.expm_lower`: scipy.linalg.expm's algorithm, scaling and
+    squaring with Pade, without importing scipy.linalg, on n x n blocks rather than the 2n x 2n
+    matrix), so Phi = exp(A dt) comes from A's powers alone and the -A^T block, which grows like
+    exp(dt / T) (the 5 s baro state), cannot leak into it; tests/test_expm.py checks Phi against
+    a long-double exponential of A. It takes a stack.
     """
     dt_arr = np.asarray(dt, float)  # a scalar, or one step length per matrix of A
     if dt_arr.ndim and (dt_arr > MAX_VAN_LOAN_S).any():
@@ -256,16 +257,9 @@ def discretize(A: np.ndarray, Q: np.ndarray, dt: float | np.ndarray) -> tuple[np
             Qd = Phi @ Qd @ np.swapaxes(Phi, -1, -2) + Qd
             Phi = Phi @ Phi
         return Phi, 0.5 * (Qd + np.swapaxes(Qd, -1, -2))
-    n = A.shape[-1]
-    Q = np.broadcast_to(Q, A.shape)
-    M = np.zeros(A.shape[:-2] + (2 * n, 2 * n))
-    M[..., :n, :n] = -np.swapaxes(A, -1, -2)
-    M[..., n:, :n] = np.swapaxes(Q, -1, -2)  # Q^T: the transposed form, for any Q
-    M[..., n:, n:] = A
-    M *= dt_arr[..., None, None]
-    E = expm(M)
-    Phi = E[..., n:, n:].copy()  # not a view: a kept Phi must not keep the whole 2n x 2n E alive
-    Qd = Phi @ np.swapaxes(E[..., n:, :n], -1, -2)
+    h = dt_arr[..., None, None]
+    _, E21, Phi = expm_lower(None, np.swapaxes(Q, -1, -2) * h, A * h)  # b = -(A h)^T
+    Qd = Phi @ np.swapaxes(E21, -1, -2)
     return Phi, 0.5 * (Qd + np.swapaxes(Qd, -1, -2))
 
 
