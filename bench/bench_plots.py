@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 IMPORTS = {
     "pyplot (Agg)": "import matplotlib; matplotlib.use('Agg'); import matplotlib.pyplot",
     "Figure + FigureCanvasAgg": "import matplotlib.figure, matplotlib.backends.backend_agg",
-    "Figure + FigureCanvasAgg as the plotting process imports them (no Artist.set docstrings)":
+    "Figure + FigureCanvasAgg as the plotting process imports them (no Artist.set signatures or docstrings)":
         f"import sys; sys.path.insert(0, {str(ROOT)!r}); from vorcal_link import report; "
         "report.load_plotting(skip_docs=True)",
 }

@@ -128,10 +128,10 @@ def main(argv: list[str] | None = None) -> int:
     R = np.diag(sight.R)
     stats = {d.name: {"nees": Moments(), "e2P": Moments(), "e": Moments(), "P": Moments(), "cal": Moments(),
                       "e_oracle": Moments(), "cal_oracle": Moments()} for d in designs}
-    sigma_cal = {d.name: cov[d.name].cal_sigma_true_post_deg[setup.epochs] for d in designs}
+    sigma_cal = {d.name: cov[d.name].cal_sigma_true_post_deg for d in designs}  # at the epochs
     ref = setup.filters[designs[0].name]  # the dynamics check uses the first filter's model
     Phi, Qd = ref["Phi"], ref["Qd"]
-    P_prior = cov[designs[0].name].claimed.prior[setup.epochs]
+    P_prior = cov[designs[0].name].claimed.prior
     dyn, meas = Moments(), Moments()
     t0 = time.perf_counter()
     for a in range(0, args.runs, CHUNK_RUNS):

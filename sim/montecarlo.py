@@ -42,14 +42,14 @@ import signal
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from vorcal_link import analysis, kalman, model
-from vorcal_link.analysis import FilterResult
+from vorcal_link.analysis import FilterResult, interval_transitions
 from vorcal_link.chisquare import chi2_isf
 from vorcal_link.config import Scenario
-from vorcal_link.estimator import ErrorStateFilter
 from vorcal_link.filters import (
     DESIGNS,
     FilterDesign,
@@ -59,13 +59,14 @@ from vorcal_link.filters import (
     measurement_blocks,
     state_selection,
 )
-from vorcal_link.measurements import GnssPosition, GnssVelocity, Nav, fix_offset
 from vorcal_link.trajectory import Trajectory
 
 from . import sensors
-from .sortie import SortieData, simulate
 from .trajectory import generate
 from .truth import psd_sqrt, sample_linear_errors
+
+if TYPE_CHECKING:
+    from .sortie import SortieData
 
 CHUNK_RUNS = 500
 """Runs drawn at a time: a simulated sortie (nonlinear truth, or the linear truth at every step)
@@ -206,25 +207,6 @@ def calibration_error_deg(e_pos: np.ndarray, bearing: np.ndarray, ground_range: 
     return np.degrees(cross / ground_range)
 
 
-def interval_transitions(Phi: np.ndarray, Qd: np.ndarray, epochs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Transition and process noise (M, n, n) from the previous update (step 0 for the first)
-    to each update step, composed from the per-step Phi_k, Qd_k (loop over time, shared):
-
-        Phi_m = Phi_{k_m - 1} ... Phi_{k_{m-1}},   Q <- Phi_k Q Phi_k^T + Qd_k step by step.
-    """
-    n = Phi.shape[-1]
-    out_Phi, out_Q = np.empty((len(epochs), n, n)), np.empty((len(epochs), n, n))
-    prev = 0
-    for m, k in enumerate(epochs):
-        F, Q = np.eye(n), np.zeros((n, n))
-        for j in range(prev, k):
-            F = Phi[j] @ F
-            Q = Phi[j] @ Q @ Phi[j].T + Qd[j]
-        out_Phi[m], out_Q[m] = F, 0.5 * (Q + Q.T)
-        prev = k
-    return out_Phi, out_Q
-
-
 def sensor_noise(s: Scenario, shape: tuple[int, ...], rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Measurement noise w (shape + (3,)) as :func:`sim.sortie.simulate` draws it, in its order:
     range noise (``sensors.range_noise`` shape), outlier flags (short by ``faults.outlier_short_m``),
@@ -341,14 +323,15 @@ def linear_filter(y: np.ndarray, Phi: np.ndarray, Qd: np.ndarray, D: np.ndarray,
     y = np.swapaxes(y, 0, 1)
     idx, P = np.zeros(0, int), np.zeros((0, n, n))  # runs with their own covariance
     own = []
+    if np.isfinite(threshold):  # the shared innovation variances, every epoch at once
+        S_shared = np.diagonal(kalman.gain(P_prior, D, R)[1], axis1=-2, axis2=-1)
     for m in range(M):
         x = x @ Phi[m].T
         P = Phi[m] @ P @ Phi[m].T + Qd[m]
         x_prior[m] = x
         nu = y[m] - x @ D[m].T
         if np.isfinite(threshold):
-            _, S = kalman.gain(P_prior[m], D[m], R[m])
-            accepted[m] = (nu**2 / np.diagonal(S) <= threshold) | unused[m]
+            accepted[m] = (nu**2 / S_shared[m] <= threshold) | unused[m]
             if idx.size:
                 _, S_own = kalman.gain(P, D[m], R[m])
                 accepted[m, idx] = (nu[idx] ** 2 / np.diagonal(S_own, axis1=-2, axis2=-1) <= threshold) | unused[m]
@@ -384,6 +367,9 @@ def nonlinear_filter(s: Scenario, design: FilterDesign, data: SortieData, Phi: n
     Returns x_hat prior and post (runs, M, n), the filter's P prior and post (runs, M, n, n)
     and the accepted mask (runs, M, m); rows not measured at an epoch count as accepted.
     """
+    from vorcal_link.estimator import ErrorStateFilter  # the nonlinear truth's modules: not for a linear one
+    from vorcal_link.measurements import GnssPosition, GnssVelocity, Nav, fix_offset
+
     epochs = sortie_epochs(data)
     runs, M = data.runs, len(epochs)
     f = ErrorStateFilter(s, design, runs=runs)
@@ -436,45 +422,71 @@ class _Setup:
 
 
 def _setup(s: Scenario, designs: list[FilterDesign], kind: str) -> tuple[_Setup, dict[str, FilterResult]]:
+    """The schedule, the geometry and each filter's models at the update epochs, with the
+    covariance analysis there (``cov``: one row per epoch, gains keyed by epoch)."""
     traj = generate(s, s.filter.step_s)
     epochs = np.flatnonzero(analysis.availability(s, traj).any(axis=1))
     bearing, rho = traj.bearing_from(model.Station.from_scenario(s))
     truth = full_series(s, traj, s.truth.model)
-    cov = analysis.analyse(s, traj, designs, truth=truth)
-    composed: list[tuple[ModelSeries, tuple[np.ndarray, np.ndarray]]] = []
-
-    def transitions(ms: ModelSeries) -> tuple[np.ndarray, np.ndarray]:
-        """interval_transitions once per model: filters on the truth's dynamics share its arrays."""
-        for other, done in composed:
-            if other.Phi is ms.Phi and other.Qd is ms.Qd:
-                return done
-        composed.append((ms, interval_transitions(ms.Phi, ms.Qd, epochs)))
-        return composed[-1][1]
-
+    at = analysis.Epochs(epochs, len(traj.t))
+    cov = analysis.analyse(s, traj, designs, truth=truth, at=at)
     per = {}
     for d in designs:
         fs = cov[d.name].series
-        Phi, Qd = transitions(fs)
+        Phi, Qd = at.transitions(fs.Phi, fs.Qd)  # filters on the truth's dynamics share its composition
         claimed = cov[d.name].claimed
-        avail = cov[d.name].available[epochs]
+        avail = cov[d.name].available
         D, R = kalman.select_rows(fs.D[epochs], fs.R[epochs], avail)
         no_gain = np.zeros((fs.n, fs.D.shape[-2]))
         per[d.name] = {
             "design": d, "Phi": Phi, "Qd": Qd, "D": D, "R": R, "available": avail,
-            "P_prior": claimed.prior[epochs], "P_post": claimed.post[epochs],
-            "gains": np.stack([claimed.gains.get(k, no_gain) for k in epochs]), "S": state_selection(s, d),
-            "mask": gain_mask(s, d),
+            "P_prior": claimed.prior, "P_post": claimed.post,
+            "gains": np.stack([claimed.gains.get(m, no_gain) for m in range(len(epochs))]),
+            "S": state_selection(s, d), "mask": gain_mask(s, d),
         }
-    truth_transitions = transitions(truth) if kind == "linear" else None
+    truth_transitions = at.transitions(truth.Phi, truth.Qd) if kind == "linear" else None
     truth = truth if kind == "linear" else None
     circuits = analysis.bearing_progress(s, traj)[epochs] / 360.0
     return _Setup(traj, epochs, bearing[epochs], rho[epochs], circuits, truth, per, truth_transitions), cov
 
 
+@dataclass
+class McPlan:
+    """What every run of one Monte Carlo shares, built before the first run: the schedule, the
+    covariance analysis it is compared with and each filter's models (:func:`plan_montecarlo`)."""
+
+    kind: str  # linear or nonlinear truth
+    designs: list[FilterDesign]
+    setup: _Setup
+    cov: dict[str, FilterResult]
+
+    def names(self) -> list[str]:
+        return [d.name for d in self.designs]
+
+    def curves(self, name: str) -> dict[str, np.ndarray]:
+        """Filter ``name``'s covariance sigma_cal (deg) at the update epochs, with where they are:
+        the McResult fields that do not depend on the runs."""
+        r = self.cov[name]
+        return {"circuits": self.setup.circuits, "bearing_deg": np.degrees(self.setup.bearing),
+                "cov_claimed_prior_deg": r.cal_sigma_prior_deg, "cov_claimed_post_deg": r.cal_sigma_post_deg,
+                "cov_true_prior_deg": r.cal_sigma_true_prior_deg, "cov_true_post_deg": r.cal_sigma_true_post_deg}
+
+
+def plan_montecarlo(s: Scenario, truth: str | None = None, designs: list[FilterDesign] | None = None) -> McPlan:
+    """The shared part of :func:`run_montecarlo` (``truth`` and ``designs`` as there), so that a
+    caller can use the covariance curves while the runs compute (the command's figure does)."""
+    kind = truth or s.truth.ins
+    if kind not in ("linear", "nonlinear"):
+        raise ValueError(f"unknown truth {kind!r} (linear or nonlinear)")
+    designs = designs or list(DESIGNS.values())
+    setup, cov = _setup(s, designs, kind)
+    return McPlan(kind, designs, setup, cov)
+
+
 def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = None,
                    designs: list[FilterDesign] | None = None, rng: np.random.Generator | None = None,
                    progress: Progress | None = None, sampling: str = "epochs",
-                   parallel: bool = True) -> dict[str, McResult]:
+                   parallel: bool | None = None, plan: McPlan | None = None) -> dict[str, McResult]:
     """Monte Carlo of ``runs`` (default ``sim.runs``) sorties for each design (default all).
 
     ``truth`` is ``linear`` (fixed gains on the linear error model, as the paper's DARE) or
@@ -483,19 +495,24 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
     ``np.random.default_rng(sim.seed)``; ``progress(fraction, what)`` is called as work is done.
     ``sampling`` chooses how the linear truth is drawn (see :func:`linear_sortie`). ``parallel``
     lets a chunk of runs be filtered in a forked process (Linux, one thread) while this one goes
-    on; the results are the same either way (tests/test_montecarlo.py).
+    on; the results are the same either way (tests/test_montecarlo.py). By default (None) only
+    the nonlinear truth forks: 1000 of its runs took 7.9 s forked against 10.9 s here, while the
+    linear truth's cheap chunks cost the child 1.6x their CPU in copied pages (0.27 s against
+    0.16 s for 1000 runs) for no gain in time, and leave no core for the plotting process. ``plan`` is this
+    scenario's :func:`plan_montecarlo` for the same truth and designs, if the caller has it.
     """
     runs = s.sim.runs if runs is None else int(runs)
-    kind = truth or s.truth.ins
-    if kind not in ("linear", "nonlinear"):
-        raise ValueError(f"unknown truth {kind!r} (linear or nonlinear)")
     if runs < 2:
         raise ValueError("a Monte Carlo needs at least 2 runs")
-    designs = designs or list(DESIGNS.values())
     rng = np.random.default_rng(s.sim.seed) if rng is None else rng
     report = progress or (lambda fraction, what: None)
-    report(0.0, "covariance analysis")
-    setup, cov = _setup(s, designs, kind)
+    if plan is None:
+        report(0.0, "covariance analysis")
+        plan = plan_montecarlo(s, truth, designs)
+    elif (truth or s.truth.ins) != plan.kind or (designs and [d.name for d in designs] != plan.names()):
+        raise ValueError("the plan was made for another truth or other filters")
+    kind, designs, setup = plan.kind, plan.designs, plan.setup
+    fork = kind == "nonlinear" if parallel is None else parallel
     M = len(setup.epochs)
     threshold = kalman.gate_threshold(s.filter.gate_probability)
     acc = {d.name: _Accumulator(runs, M, setup.filters[d.name]["S"].shape[0], setup.filters[d.name]["D"].shape[1])
@@ -552,11 +569,13 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
             x, y = linear_sortie(s, setup.traj, setup.epochs, b - a, rng, sampling, setup.truth,
                                  setup.truth_transitions)
         else:
+            from .sortie import simulate
+
             data = simulate(s, b - a, rng, truth="nonlinear")
             assert np.array_equal(sortie_epochs(data), setup.epochs), "sortie and analysis schedules differ"
             x = data.x_true[:, setup.epochs]
         done += 1
-        if parallel and background is None and i < len(chunks) - 1 and _Forked.available():
+        if fork and background is None and i < len(chunks) - 1 and _Forked.available():
             background = _Forked(partial(filter_chunk, a, b, x, y, data, False))
             continue
         for name, st in zip((d.name for d in designs), filter_chunk(a, b, x, y, data, True), strict=True):
@@ -564,7 +583,7 @@ def run_montecarlo(s: Scenario, runs: int | None = None, truth: str | None = Non
         collect()
     collect()
     tick("done", 0.0)
-    return {d.name: acc[d.name].result(d.name, kind, setup, cov[d.name]) for d in designs}
+    return {d.name: acc[d.name].result(d.name, plan) for d in designs}
 
 
 @dataclass
@@ -663,23 +682,22 @@ class _Accumulator:
             self.nees[key][rows] = v
         self.gated += st.gated
 
-    def result(self, name: str, kind: str, st: _Setup, r: FilterResult) -> McResult:
+    def result(self, name: str, plan: McPlan) -> McResult:
+        st, r = plan.setup, plan.cov[name]
         k = st.epochs
 
         def pos_sigma(run: analysis.CovarianceRun, w: str) -> np.ndarray:
-            P = getattr(run, w)[k]
+            P = getattr(run, w)  # at the epochs
             return np.sqrt(np.stack([P[:, 0, 0], P[:, 1, 1]], axis=-1))
 
         return McResult(
-            name=name, truth=kind, n=self.n, epochs=k, t=st.traj.t[k], bearing_deg=np.degrees(st.bearing),
-            ground_range_m=st.ground_range, circuits=st.circuits,
+            name=name, truth=plan.kind, n=self.n, epochs=k, t=st.traj.t[k], ground_range_m=st.ground_range,
             err_prior_deg=calibration_error_deg(self.e["prior"], st.bearing, st.ground_range),
             err_post_deg=calibration_error_deg(self.e["post"], st.bearing, st.ground_range),
             pos_err_prior_m=self.e["prior"], pos_err_post_m=self.e["post"],
             nees_pos_prior=self.nees["pos_prior"], nees_pos_post=self.nees["pos_post"],
             nees_full_prior=self.nees["full_prior"], nees_full_post=self.nees["full_post"],
-            cov_claimed_prior_deg=r.cal_sigma_prior_deg[k], cov_claimed_post_deg=r.cal_sigma_post_deg[k],
-            cov_true_prior_deg=r.cal_sigma_true_prior_deg[k], cov_true_post_deg=r.cal_sigma_true_post_deg[k],
+            **plan.curves(name),
             pos_sigma_claimed_prior_m=pos_sigma(r.claimed, "prior"),
             pos_sigma_claimed_post_m=pos_sigma(r.claimed, "post"),
             pos_sigma_true_prior_m=pos_sigma(r.true, "prior"),

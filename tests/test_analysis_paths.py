@@ -84,3 +84,37 @@ def test_error_budget_equals_the_plain_path():
                                          Qd_truth=np.zeros_like(truth.Qd),
                                          R_truth=np.diag([truth.R[0][0, 0], 0.0, 0.0]))
     close(budget["range noise"], analysis.cal_sigma_deg(run.post[:, :2, :2], bearing, rng))
+
+
+@pytest.mark.parametrize("name", [*SETTINGS, "a transit leg, and epochs without a measurement"])
+def test_analysis_at_the_update_epochs_equals_every_step_there(name):
+    """Stepping from one epoch to the next on composed transitions (the Monte Carlo's analysis,
+    at its update epochs) gives the covariances, gains and sigmas of stepping every 1 s, at
+    those epochs: one filter on the truth's arrays, consider filters, reduced filters through
+    the augmented state, GNSS rows, a first shot after step 0 (P0 carried to it) and epochs
+    where nothing is measured."""
+    extra = name not in SETTINGS
+    s, traj = scenario({"orbit.transit_s": 45.0} if extra else SETTINGS[name])
+    every = analysis.analyse(s, traj)
+    shots = epochs = np.flatnonzero(analysis.availability(s, traj).any(axis=1))
+    if extra:
+        assert shots[0] > 0
+        epochs = np.union1d(shots, [shots[0] - 7, shots[3] + 11, len(traj.t) - 1])
+    at = analysis.Epochs(epochs, len(traj.t))
+    there = analysis.analyse(s, traj, at=at)
+    for d in DESIGNS.values():
+        a, b = there[d.name], every[d.name]
+        np.testing.assert_array_equal(a.t, b.t[epochs])
+        np.testing.assert_array_equal(a.available, b.available[epochs])
+        for run in ("claimed", "true"):
+            for w in ("prior", "post"):
+                close(getattr(getattr(a, run), w), getattr(getattr(b, run), w)[epochs])
+        for m, k in enumerate(epochs):
+            if k in b.claimed.gains:
+                close(a.claimed.gains[m][None], b.claimed.gains[k][None])
+        assert len(a.claimed.gains) == len(b.claimed.gains)
+        for field in ("cal_sigma_prior_deg", "cal_sigma_post_deg", "cal_sigma_true_prior_deg",
+                      "cal_sigma_true_post_deg"):
+            np.testing.assert_allclose(getattr(a, field), getattr(b, field)[epochs], rtol=1e-9, atol=0)
+    with pytest.raises(ValueError, match="every measurement"):
+        analysis.analyse(s, traj, at=analysis.Epochs(np.setdiff1d(epochs, shots[:1]), len(traj.t)))

@@ -297,8 +297,28 @@ def test_chunks_filtered_in_a_forked_process_give_the_same_results(monkeypatch, 
     assert not forks
     forked = mc.run_montecarlo(s, runs, truth, parallel=True)
     assert forks == [1]  # chunks 0-20 forked, 20-40 and the last here
+    by_default = mc.run_montecarlo(s, runs, truth)
+    assert forks == ([1] if truth == "linear" else [1, 1])  # only the nonlinear truth's chunks pay for a fork
+    np.testing.assert_array_equal(by_default["20"].err_post_deg, here["20"].err_post_deg)
     assert all(r.gated.sum() > 0 for r in here.values())
     for name, r in here.items():
         q = forked[name]
         for field in ("err_prior_deg", "err_post_deg", "pos_err_post_m", "nees_full_prior", "nees_full_post", "gated"):
             np.testing.assert_array_equal(getattr(q, field), getattr(r, field), err_msg=f"{name} {field}")
+
+
+def test_a_plan_made_first_gives_the_same_monte_carlo():
+    """plan_montecarlo then run_montecarlo(plan=...) is run_montecarlo alone, bit for bit; a plan
+    for another truth or other filters is refused."""
+    s = Scenario().replace(**{"orbit.circuits": 1.0, "sim.seed": 5})
+    plan = mc.plan_montecarlo(s, "linear")
+    alone, planned = mc.run_montecarlo(s, 30, "linear"), mc.run_montecarlo(s, 30, "linear", plan=plan)
+    for name, r in alone.items():
+        for field in ("err_post_deg", "nees_full_post", "cov_true_post_deg", "cov_claimed_prior_deg", "circuits"):
+            np.testing.assert_array_equal(getattr(planned[name], field), getattr(r, field), err_msg=f"{name} {field}")
+        for key, curve in plan.curves(name).items():
+            np.testing.assert_array_equal(curve, getattr(r, key))
+    with pytest.raises(ValueError, match="another truth or other filters"):
+        mc.run_montecarlo(s, 30, "nonlinear", plan=plan)
+    with pytest.raises(ValueError, match="another truth or other filters"):
+        mc.run_montecarlo(s, 30, "linear", designs=[DESIGNS["10"]], plan=plan)

@@ -82,7 +82,8 @@ def test_worker_draws_valid_pngs_of_the_figure_size(tmp_path):
     a, b = tmp_path / "covariance.png", tmp_path / "montecarlo.png"
     plotworker.draw(covariance.plot_covariance, columns(), path=a)
     mc = {"20": {"circuits": np.linspace(0, 2, 25), "bearing_deg": np.linspace(0, 720, 25) % 360,
-                 **{k: np.full(25, 0.2) for k in montecarlo.PLOTTED if k not in ("circuits", "bearing_deg")},
+                 **{k: np.full(25, 0.2) for k in (*montecarlo.COVARIANCE, *montecarlo.POINTS, "std_post_kept_deg")
+                    if k not in ("circuits", "bearing_deg")},
                  "runs": 10, "truth": "linear", "diverged": 0}}
     plotworker.draw(montecarlo.plot_montecarlo, mc, path=b)
     plotworker.finish()
@@ -253,3 +254,112 @@ def test_stopping_the_worker_ends_its_drawing_children(tmp_path, monkeypatch):
     kids = children_of(pid)
     plotworker.stop()  # as after a failure or Ctrl-C: the worker is terminated, its children follow
     assert wait_for(lambda: not any(alive(k) for k in kids), 60), "a drawing child outlived the worker"
+
+
+
+def remember(value: str) -> str:
+    return value
+
+
+def write_prepared(key: Path, path: Path) -> None:
+    path.write_text(repr(plotworker.prepared(key)))
+
+
+@pytest.mark.skipif(not plotworker.can_fork(), reason="no safe fork here")
+def test_what_the_worker_prepares_is_there_for_the_draw_that_asks(tmp_path):
+    """prepare() runs in the plotting process and a later draw there finds it under its key; a
+    preparation that fails leaves nothing and is not reported: it only costs time."""
+    assert plotworker.start()
+    a, b = tmp_path / "a.png", tmp_path / "b.png"
+    plotworker.prepare(remember, "ready", key=a)
+    plotworker.prepare(fail, key=b)  # fail() needs a path: a TypeError in the worker
+    plotworker.draw(write_prepared, a, path=tmp_path / "from_a.txt")
+    plotworker.draw(write_prepared, b, path=tmp_path / "from_b.txt")
+    plotworker.finish()  # no PlotError
+    assert (tmp_path / "from_a.txt").read_text() == "'ready'"
+    assert (tmp_path / "from_b.txt").read_text() == "None"
+
+
+def test_a_preparation_is_taken_once_and_never_made_without_a_worker(tmp_path, monkeypatch):
+    assert plotworker._worker is None
+    plotworker.prepare(remember, "ready", key=tmp_path / "x.png")
+    assert plotworker.prepared(tmp_path / "x.png") is None
+    monkeypatch.setitem(plotworker._prepared, str(tmp_path / "y.png"), "ready")
+    assert plotworker.prepared(tmp_path / "y.png") == "ready"
+    assert plotworker.prepared(tmp_path / "y.png") is None
+
+
+def small_monte_carlo(runs: int):
+    from sim.montecarlo import plan_montecarlo, run_montecarlo
+    from vorcal_link.config import Scenario
+
+    s = Scenario().replace(**{"orbit.circuits": 1.0, "sim.seed": 2})
+    plan = plan_montecarlo(s, "linear")
+    return plan, run_montecarlo(s, runs, "linear", plan=plan)
+
+
+def test_a_figure_rendered_ahead_is_the_png_a_full_draw_writes(tmp_path, monkeypatch):
+    """The Monte-Carlo figure with its frame rendered while the runs compute, then only its
+    points drawn, is the PNG of drawing it all at the end, byte for byte. Results the frame does
+    not fit (a scale the Monte Carlo moves, diverged runs, another number of runs) are drawn in
+    full instead, and come out as a full draw of them."""
+    plan, results = small_monte_carlo(40)
+    inputs = montecarlo.plot_inputs(results)
+    finished = []
+    original = montecarlo.McFigure.finish
+
+    def spy(self, results, path):
+        finished.append(path)
+        original(self, results, path)
+
+    monkeypatch.setattr(montecarlo.McFigure, "finish", spy)
+
+    def ahead_and_whole(results: dict, name: str) -> tuple[bytes, bytes]:
+        whole, ahead = tmp_path / f"{name}_whole.png", tmp_path / f"{name}_ahead.png"
+        montecarlo.plot_montecarlo(results, whole)  # nothing prepared: a full draw
+        frame = montecarlo.render_frame(montecarlo.frame_inputs(plan, 40))
+        monkeypatch.setitem(plotworker._prepared, str(ahead), frame)
+        montecarlo.plot_montecarlo(results, ahead)
+        assert plotworker.prepared(ahead) is None  # taken
+        return ahead.read_bytes(), whole.read_bytes()
+
+    ahead, whole = ahead_and_whole(inputs, "same")
+    assert [p.name for p in finished] == ["same_ahead.png"]
+    assert ahead == whole
+
+    def far_off(r):  # the Monte Carlo 1.5x the covariance: the scale follows it
+        return {**r, "std_prior_deg": 1.5 * r["std_prior_deg"], "std_post_deg": 1.5 * r["std_post_deg"]}
+
+    for name, other in (("scale", {k: far_off(r) for k, r in inputs.items()}),
+                        ("diverged", {k: {**r, "diverged": 1} for k, r in inputs.items()}),
+                        ("runs", {k: {**r, "runs": 41} for k, r in inputs.items()})):
+        ahead, whole = ahead_and_whole(other, name)
+        assert ahead == whole, name
+    assert len(finished) == 1  # none of those took the frame
+    scaled = {"20": far_off(inputs["20"])}
+    assert montecarlo.McFigure(scaled).top["20"] > montecarlo.McFigure({"20": inputs["20"]}).top["20"]
+
+
+def test_the_plotting_import_puts_matplotlib_back_as_it_was():
+    """load_plotting(skip_docs=True), in a fresh interpreter: the stubs are gone after the
+    import, Artist.set still takes its keywords, and artists defined later get their own
+    generated set() with its signature."""
+    code = """
+import inspect
+from vorcal_link import report
+report.load_plotting(skip_docs=True)
+import matplotlib.artist as artist
+from matplotlib.lines import Line2D
+assert artist.kwdoc is not report._no_kwdoc
+assert artist.Artist.__dict__["_update_set_signature_and_docstring"].__func__ is not report._mark_set_generated
+line = Line2D([0, 1], [0, 1])
+line.set(color="red", linewidth=3)
+assert line.get_linewidth() == 3
+class Later(Line2D):
+    pass
+assert "linewidth" in inspect.signature(Later.set).parameters and "linewidth" in Later.set.__doc__
+print("ok")
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr

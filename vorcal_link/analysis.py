@@ -156,7 +156,8 @@ def filter_covariance(series: ModelSeries, measured: np.ndarray, mask: np.ndarra
 
 def true_covariance(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, gains: dict[int, np.ndarray],
                     measured: np.ndarray, P0_truth: np.ndarray | None = None,
-                    Qd_truth: np.ndarray | None = None, R_truth: np.ndarray | None = None) -> CovarianceRun:
+                    Qd_truth: np.ndarray | None = None, R_truth: np.ndarray | None = None,
+                    decoupled: bool | None = None) -> CovarianceRun:
     """(b, c) True covariance of the filter's error e = S x - x_hat when a filter with model
     ``filt`` and fixed ``gains`` runs on the ``truth`` model (augmented state [x; e]).
 
@@ -168,8 +169,10 @@ def true_covariance(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, gains:
     When the filter's model is the truth's on its states (S Phi_t = Phi_f S at every step and
     D_t = D_f S at every update, as for a full or consider filter on its own dynamics), the
     truth never feeds the error and only E = cov(e) needs propagating (:func:`_error_covariance`).
+    ``decoupled`` says so when the caller knows (:func:`analyse` on composed steps, where the
+    exact test no longer applies: composed products round differently).
     """
-    if _decoupled(truth, filt, S, measured):
+    if _decoupled(truth, filt, S, measured) if decoupled is None else decoupled:
         return _error_covariance(truth, filt, S, gains, measured, P0_truth, Qd_truth, R_truth)
     return _augmented_covariance(truth, filt, S, gains, measured, P0_truth, Qd_truth, R_truth)
 
@@ -285,7 +288,7 @@ class Geometry:
 
 def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = None,
             gains_from: dict[str, CovarianceRun] | None = None,
-            truth: ModelSeries | None = None) -> dict[str, FilterResult]:
+            truth: ModelSeries | None = None, at: Epochs | None = None) -> dict[str, FilterResult]:
     """Run (a)-(d) for each design on ``traj``.
 
     The truth is the full 20-state model with ``truth.model`` dynamics; each filter uses its own
@@ -297,6 +300,11 @@ def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = 
     The whole model along ``traj`` is discretised once per dynamics (once in all when the filter
     and the truth share ``model``): every filter that carries all the states takes its Phi and
     Qd from it, and every filter its D and R.
+
+    ``at`` reports at those steps only (a Monte Carlo's update epochs, which must hold every
+    step with a measurement): the model is composed from one to the next (:class:`Epochs`), so
+    the covariances there are those of stepping every 1 s, in M steps instead of K+1. The
+    results then have one row per epoch (gains keyed by epoch), and ``series`` is still the 1 s model.
     """
     designs = designs or list(DESIGNS.values())
     truth = full_series(s, traj, s.truth.model) if truth is None else truth
@@ -304,9 +312,18 @@ def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = 
     bearing, rng = traj.bearing_from(model.Station.from_scenario(s))
     setup = {d.name: (design_availability(s, traj, d), filter_series(s, traj, d, base), state_selection(s, d))
              for d in designs}
+    decoupled = {d.name: _decoupled(truth, setup[d.name][1], setup[d.name][2], setup[d.name][0]) for d in designs}
+    series = {d.name: setup[d.name][1] for d in designs}
+    t = traj.t
+    if at is not None:
+        if any(m[at.outside].any() for m, _, _ in setup.values()):
+            raise ValueError("a covariance analysis at epochs needs every measurement at one of them")
+        truth = at.series(truth)
+        setup = {name: (m[at.steps], at.series(f), S) for name, (m, f, S) in setup.items()}
+        bearing, rng, t = bearing[at.steps], rng[at.steps], t[at.steps]
     runs: dict[str, tuple[CovarianceRun, CovarianceRun]] = {}
     if gains_from is None:
-        runs = _stepped_together(s, truth, designs, setup)
+        runs = _stepped_together(s, truth, designs, setup, decoupled)
     out = {}
     for d in designs:
         measured, filt, S = setup[d.name]
@@ -315,21 +332,77 @@ def analyse(s: Scenario, traj: Trajectory, designs: list[FilterDesign] | None = 
         else:
             claimed = gains_from[d.name] if gains_from is not None else filter_covariance(filt, measured,
                                                                                          gain_mask(s, d))
-            true = true_covariance(truth, filt, S, claimed.gains, measured)
+            true = true_covariance(truth, filt, S, claimed.gains, measured, decoupled=decoupled[d.name])
         out[d.name] = FilterResult(
-            design=d, t=traj.t, bearing_deg=np.degrees(bearing), measured=measured.any(axis=1), available=measured,
+            design=d, t=t, bearing_deg=np.degrees(bearing), measured=measured.any(axis=1), available=measured,
             claimed=claimed, true=true,
             cal_sigma_prior_deg=cal_sigma_deg(claimed.prior[:, :2, :2], bearing, rng),
             cal_sigma_post_deg=cal_sigma_deg(claimed.post[:, :2, :2], bearing, rng),
             cal_sigma_true_prior_deg=cal_sigma_deg(true.prior[:, :2, :2], bearing, rng),
             cal_sigma_true_post_deg=cal_sigma_deg(true.post[:, :2, :2], bearing, rng),
-            series=filt,
+            series=series[d.name],
         )
     return out
 
 
+def interval_transitions(Phi: np.ndarray, Qd: np.ndarray, epochs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Transition and process noise (M, n, n) from the previous update (step 0 for the first)
+    to each update step, composed from the per-step Phi_k, Qd_k (loop over time, shared):
+
+        Phi_m = Phi_{k_m - 1} ... Phi_{k_{m-1}},   Q <- Phi_k Q Phi_k^T + Qd_k step by step.
+    """
+    n = Phi.shape[-1]
+    out_Phi, out_Q = np.empty((len(epochs), n, n)), np.empty((len(epochs), n, n))
+    prev = 0
+    for m, k in enumerate(epochs):
+        F, Q = np.eye(n), np.zeros((n, n))
+        for j in range(prev, k):
+            F = Phi[j] @ F
+            Q = Phi[j] @ Q @ Phi[j].T + Qd[j]
+        out_Phi[m], out_Q[m] = F, 0.5 * (Q + Q.T)
+        prev = k
+    return out_Phi, out_Q
+
+
+class Epochs:
+    """Steps to report at (sorted), and the models composed between them.
+
+    Between two epochs nothing is measured, so a covariance stepped 1 s at a time gets to the
+    next epoch as P <- Phi_m P Phi_m^T + Q_m with the composed :func:`interval_transitions`.
+    Each array is composed or sliced once, and arrays that models share (filters on the
+    truth's own dynamics) stay shared, so identity tests on them still hold."""
+
+    def __init__(self, steps: np.ndarray, length: int):
+        self.steps = np.asarray(steps, int)
+        self.outside = np.ones(length, bool)
+        self.outside[self.steps] = False
+        self._kept: dict[tuple[int, ...], tuple[object, ...]] = {}  # ids -> (sources..., result)
+
+    def _once(self, key_arrays: tuple, make):
+        key = tuple(id(a) for a in key_arrays)
+        if key not in self._kept:
+            self._kept[key] = (*key_arrays, make())  # the sources kept alive: their ids stay theirs
+        return self._kept[key][-1]
+
+    def transitions(self, Phi: np.ndarray, Qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`interval_transitions` of (Phi, Qd) to these epochs, computed once."""
+        return self._once((Phi, Qd), lambda: interval_transitions(Phi, Qd, self.steps))
+
+    def series(self, ms: ModelSeries) -> ModelSeries:
+        """``ms`` seen at the epochs: step m goes from epoch m to m + 1, and P0 is carried from
+        step 0 to the first epoch."""
+        def make() -> ModelSeries:
+            Phi, Qd = self.transitions(ms.Phi, ms.Qd)
+            k = self.steps
+            P0 = self._once((ms.Phi, ms.Qd, ms.P0), lambda: Phi[0] @ ms.P0 @ Phi[0].T + Qd[0])
+            D = self._once((ms.D,), lambda: ms.D[k])
+            R = self._once((ms.R,), lambda: ms.R[k])
+            return ModelSeries(ms.t[k], Phi[1:], Qd[1:], D, R, P0, ms.kinds)
+        return self._once((ms.Phi, ms.Qd, ms.D, ms.R, ms.P0), make)
+
+
 def _stepped_together(s: Scenario, truth: ModelSeries, designs: list[FilterDesign],
-                      setup: dict[str, tuple[np.ndarray, ModelSeries, np.ndarray]]
+                      setup: dict[str, tuple[np.ndarray, ModelSeries, np.ndarray]], decoupled: dict[str, bool],
                       ) -> dict[str, tuple[CovarianceRun, CovarianceRun]]:
     """Claimed and true covariance of the designs that differ only in their gain mask (the same
     Phi, Qd, D, R arrays, schedule and state selection, on the truth's own model: the shipped
@@ -344,7 +417,7 @@ def _stepped_together(s: Scenario, truth: ModelSeries, designs: list[FilterDesig
     for group in groups.values():
         measured, filt, S = setup[group[0].name]
         group = [d for d in group if np.array_equal(setup[d.name][1].R, filt.R)]  # R is a view of its own
-        if len(group) < 2 or not _decoupled(truth, filt, S, measured):
+        if len(group) < 2 or not decoupled[group[0].name]:
             continue
         n = filt.n
         masks = np.stack([np.ones(n) if (m := gain_mask(s, d)) is None else m for d in group])

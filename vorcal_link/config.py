@@ -14,7 +14,6 @@ import math
 import tomllib
 import typing
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -535,10 +534,14 @@ def from_dict(data: dict[str, Any], base: Scenario | None = None) -> Scenario:
     return apply_overrides(base, flat)
 
 
+NOMINAL = Path(__file__).with_name("scenarios") / "nominal.toml"
+"""The shipped scenario (a plain path: importlib.resources would cost every command 5 ms to import)."""
+
+
 def load(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> Scenario:
     """Load a scenario TOML file (default: the shipped nominal one) and apply overrides."""
     if path is None:
-        text = resources.files("vorcal_link").joinpath("scenarios/nominal.toml").read_text()
+        text = NOMINAL.read_text(encoding="utf-8")
         name = "nominal.toml"
     else:
         try:

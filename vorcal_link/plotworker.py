@@ -11,6 +11,11 @@ function plus its (small, picklable) arguments. It leaves with its parent, howev
 it ignores SIGINT (the parent reports the interrupt and ends it), it reads EOF once the parent
 is gone, and the kernel sends it SIGTERM when the parent dies. Without a fork (not Linux, or a
 parent that already runs threads, where a fork is unsafe) each draw runs in the caller, at once.
+
+A figure whose frame is known before its data (the Monte Carlo's: axes, covariance curves,
+labels) can be rendered ahead: :func:`prepare` has the worker build it while it waits, and the
+plot function picks it up with :func:`prepared`. That only saves time: without a worker, or if
+the preparation failed, :func:`prepared` gives None and the plot function draws in full.
 """
 
 from __future__ import annotations
@@ -24,11 +29,22 @@ import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from .errors import VorcalError
 
 Draw = Callable[..., Any]
+
+
+class _Prepare(NamedTuple):
+    """A job that renders ahead: ``fn(*args)`` kept in the worker under ``key`` (:func:`prepare`)."""
+
+    fn: Callable[..., Any]
+    args: tuple
+    key: str
+
+
+_prepared: dict[str, Any] = {}  # in the plotting process: what _Prepare jobs built, by key
 
 
 class PlotError(VorcalError):
@@ -94,22 +110,29 @@ def _serve(jobs, parent_end, preload: tuple[str, ...]) -> None:
         if job is None:
             jobs.send(drawers.finish())
             return
-        # another job waiting is worth a child; the end-of-jobs message is not (a lone figure,
+        if isinstance(job, _Prepare):  # here, never in a child: the draws to come look for it
+            try:
+                _prepared[job.key] = job.fn(*job.args)
+            except Exception:  # noqa: BLE001, S112 - only time is lost: the draw starts from nothing
+                pass
+            continue
+        # another draw waiting is worth a child; the end-of-jobs message is not (a lone figure,
         # the Monte Carlo's, is drawn here: a child pays 15-30 % more for its copied pages)
         if jobs.poll(0):
             try:
                 ahead = jobs.recv_bytes()
             except (EOFError, OSError):
                 ahead = None
-        drawers.draw(*job, more_waiting=ahead is not None and not _is_end(ahead))
+        drawers.draw(*job, more_waiting=ahead is not None and _is_draw(ahead))
 
 
-def _is_end(message: bytes) -> bool:
-    """Is this the parent's end-of-jobs message (None)?"""
+def _is_draw(message: bytes) -> bool:
+    """Is this message another draw (not the end of the jobs, nor a preparation)?"""
     try:
-        return pickle.loads(message) is None
+        job = pickle.loads(message)
     except Exception:  # noqa: BLE001 - a job that cannot be read is a job: the loop reports it
-        return False
+        return True
+    return job is not None and not isinstance(job, _Prepare)
 
 
 def _cores() -> int:
@@ -202,8 +225,11 @@ class PlotWorker:
         child_end.close()
 
     def draw(self, fn: Draw, args: tuple, path: Path) -> None:
+        self.send((fn, args, path))
+
+    def send(self, job: tuple) -> None:
         try:
-            self.conn.send((fn, args, path))
+            self.conn.send(job)
         except (BrokenPipeError, OSError):
             pass  # finish() reports the dead worker
 
@@ -259,6 +285,19 @@ def draw(fn: Draw, *args: Any, path: Path) -> None:
         run_draw(fn, args, Path(path))
     else:
         _worker.draw(fn, args, Path(path))
+
+
+def prepare(fn: Callable[..., Any], *args: Any, key: str | Path) -> None:
+    """Have the plotting process compute ``fn(*args)`` while it waits and keep it for the draw
+    that asks :func:`prepared` for ``key``. Nothing happens without a plotting process: a draw
+    must never need what was prepared, only go faster with it."""
+    if _worker is not None:
+        _worker.send(_Prepare(fn, args, str(key)))
+
+
+def prepared(key: str | Path) -> Any:
+    """What :func:`prepare` built under ``key`` in this process (once), else None."""
+    return _prepared.pop(str(key), None)
 
 
 def finish() -> None:

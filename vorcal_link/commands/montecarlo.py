@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import TextIO
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -60,7 +60,7 @@ class ProgressBar:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.montecarlo import run_montecarlo
+    from sim.montecarlo import plan_montecarlo, run_montecarlo
     from sim.trajectory import generate
 
     s = common.scenario_from(args)
@@ -72,7 +72,10 @@ def run(args: argparse.Namespace) -> int:
     out = common.out_dir(args.out, "montecarlo-out")
     bar = ProgressBar()
     try:
-        results = run_montecarlo(s, runs, truth, designs, progress=bar)
+        bar(0.0, "covariance analysis")
+        plan = plan_montecarlo(s, truth, designs)
+        plotworker.prepare(render_frame, frame_inputs(plan, runs), key=out / "montecarlo.png")  # while the runs go
+        results = run_montecarlo(s, runs, truth, designs, progress=bar, plan=plan)
     finally:
         bar.close()
     write_outputs(results, out)
@@ -169,47 +172,136 @@ def write_outputs(results, out) -> None:
         report.write_csv(out / f"montecarlo_{name}.csv", result_arrays(r))
 
 
-PLOTTED = ("circuits", "bearing_deg", "cov_true_prior_deg", "cov_true_post_deg", "cov_claimed_post_deg",
-           "std_prior_deg", "std_post_deg", "std_post_kept_deg")
+COVARIANCE = ("circuits", "bearing_deg", "cov_true_prior_deg", "cov_true_post_deg", "cov_claimed_post_deg")
+POINTS = ("std_prior_deg", "std_post_deg")
+SCALE_FIT = 1.15
+"""Each panel's y scale is 1.3x the 90th percentile of the covariance sigma before update, so that
+the large sigmas before the first fixes do not flatten the rest; if the Monte Carlo's own 90th
+percentile is more than this factor above the covariance's, the scale follows the Monte Carlo."""
 
 
 def plot_inputs(results) -> dict[str, dict]:
     """What :func:`plot_montecarlo` draws of each McResult: per-epoch statistics, not the runs."""
-    return {name: {**{k: getattr(r, k) for k in PLOTTED}, "runs": r.runs, "truth": r.truth,
-                   "diverged": int(r.diverged.sum())} for name, r in results.items()}
+    return {name: {**{k: getattr(r, k) for k in (*COVARIANCE, *POINTS, "std_post_kept_deg")}, "runs": r.runs,
+                   "truth": r.truth, "diverged": int(r.diverged.sum())} for name, r in results.items()}
+
+
+def frame_inputs(plan, runs: int) -> dict[str, dict]:
+    """The part of :func:`plot_inputs` known before the runs (``plan``: sim.montecarlo.McPlan)."""
+    return {d.name: {**{k: plan.curves(d.name)[k] for k in COVARIANCE}, "runs": runs, "truth": plan.kind,
+                     "diverged": 0} for d in plan.designs}
 
 
 def plot_montecarlo(results: dict[str, dict], path) -> None:
-    """The paper's Fig. 8: MC sigma of the calibration error by bearing (x before, o after the
-    update) against the covariance sigma (lines: true, dotted: claimed), one panel per filter.
-    ``results`` are :func:`plot_inputs`."""
-    fig, axes = report.subplots(len(results), 1, figsize=(9, 3.2 * len(results)), squeeze=False, sharex=True)
-    for ax, (name, r) in zip(axes[:, 0], results.items(), strict=True):
-        x = 360.0 * r["circuits"]
-        ax.plot(x, r["cov_true_prior_deg"], "-", color="C0", lw=1, label="covariance, before update")
-        ax.plot(x, r["cov_true_post_deg"], "-", color="C1", lw=1, label="covariance, after update")
-        ax.plot(x, r["cov_claimed_post_deg"], ":", color="C1", lw=1, label="claimed by the filter, after")
-        ax.plot(x, r["std_prior_deg"], "x", color="C0", label="Monte Carlo, before update")
-        ax.plot(x, r["std_post_deg"], "o", mfc="none", color="C1", label="Monte Carlo, after update")
-        lost = r["diverged"]
-        title = f"{filter_label(name)} filter, {r['runs']} runs, {r['truth']} truth"
-        if lost:
-            ax.plot(x, r["std_post_kept_deg"], "s", mfc="none", ms=4, color="C2",
-                    label=f"Monte Carlo, after, without the {lost} diverged")
-            title += f" ({lost} diverged: their sigma may be off the scale)"
-        shown = r["std_post_kept_deg"] if lost else r["std_prior_deg"]
-        top = 1.3 * max(np.percentile(r["cov_true_prior_deg"], 90), np.nanpercentile(shown, 90))
-        ticks, labels = compass_ticks(r["bearing_deg"], x)
-        ax.set_xticks(ticks, labels)
-        ax.set(ylabel="sigma (deg)", ylim=(0, top), xlim=(0, max(x[-1], 90.0)))
-        ax.set_title(title, y=1.0)  # a fixed place: matplotlib's search for one costs a quarter of the figure
-        ax.grid(True, alpha=0.3)
-        if ax is axes[0, 0] or lost:  # every panel draws the same series: one legend says it
-            ax.legend(fontsize=7, ncol=3, loc="lower left")
-    axes[-1, 0].set_xlabel("aircraft position from the station (bearing)")
-    fig.subplots_adjust(left=0.08, right=0.98, top=1 - 0.35 / fig.get_figheight(), bottom=0.5 / fig.get_figheight(),
-                        hspace=0.35)  # fixed margins: tight_layout costs more than the plot
-    report.save_png(fig, path)
+    """The paper's Fig. 8 (:class:`McFigure`) as a PNG. ``results`` are :func:`plot_inputs`.
+    If the plotting process rendered this figure's frame ahead (:func:`render_frame`) and the
+    results fit it, only the Monte-Carlo points are drawn on it: the same PNG, byte for byte."""
+    frame = plotworker.prepared(path)
+    if isinstance(frame, McFigure) and frame.takes(results):
+        frame.finish(results, path)
+        return
+    figure = McFigure(results)
+    figure.fill(results)
+    report.save_png(figure.fig, path)
+
+
+def render_frame(frame: dict[str, dict]) -> McFigure:
+    """:class:`McFigure` of :func:`frame_inputs`, rendered without its points (plotworker.prepare)."""
+    figure = McFigure(frame)
+    figure.render_ahead()
+    return figure
+
+
+class McFigure:
+    """Fig. 8: MC sigma of the calibration error by bearing (x before, o after the update)
+    against the covariance sigma (lines: true, dotted: claimed), one panel per filter.
+
+    Built from :func:`plot_inputs`, or from :func:`frame_inputs` with the Monte-Carlo points
+    still empty. :meth:`render_ahead` then renders everything but those points, the frame
+    (spines) and the legend, which are drawn over it by :meth:`finish` in the order a full draw
+    uses (points, then spines at z-order 2.5, then the legend at 5)."""
+
+    def __init__(self, results: dict[str, dict]):
+        self.frame = results
+        self.top: dict[str, float] = {}
+        self.points: list[tuple[Any, str, str]] = []  # (line, filter, key of its y data)
+        self.later: list[Any] = []  # spines and legends, drawn after the points
+        fig, axes = report.subplots(len(results), 1, figsize=(9, 3.2 * len(results)), squeeze=False, sharex=True)
+        self.fig = fig
+        for ax, (name, r) in zip(axes[:, 0], results.items(), strict=True):
+            x = 360.0 * r["circuits"]
+            empty = np.full(len(x), np.nan)
+            ax.plot(x, r["cov_true_prior_deg"], "-", color="C0", lw=1, label="covariance, before update")
+            ax.plot(x, r["cov_true_post_deg"], "-", color="C1", lw=1, label="covariance, after update")
+            ax.plot(x, r["cov_claimed_post_deg"], ":", color="C1", lw=1, label="claimed by the filter, after")
+            for key, style, kw in (("std_prior_deg", "x", {"label": "Monte Carlo, before update"}),
+                                   ("std_post_deg", "o", {"mfc": "none", "label": "Monte Carlo, after update"})):
+                (line,) = ax.plot(x, empty, style, color="C0" if key == "std_prior_deg" else "C1", **kw)
+                self.points.append((line, name, key))
+            lost = r["diverged"]
+            title = f"{filter_label(name)} filter, {r['runs']} runs, {r['truth']} truth"
+            if lost:
+                (line,) = ax.plot(x, empty, "s", mfc="none", ms=4, color="C2",
+                                  label=f"Monte Carlo, after, without the {lost} diverged")
+                self.points.append((line, name, "std_post_kept_deg"))
+                title += f" ({lost} diverged: their sigma may be off the scale)"
+            self.top[name] = scale_top(r)
+            ticks, labels = compass_ticks(r["bearing_deg"], x)
+            ax.set_xticks(ticks, labels)
+            ax.set(ylabel="sigma (deg)", ylim=(0, self.top[name]), xlim=(0, max(x[-1], 90.0)))
+            ax.set_title(title, y=1.0)  # a fixed place: matplotlib's search for one costs a quarter of the figure
+            ax.grid(True, alpha=0.3)
+            self.later += ax.spines.values()
+            if ax is axes[0, 0] or lost:  # every panel draws the same series: one legend says it
+                self.later.append(ax.legend(fontsize=7, ncol=3, loc="lower left"))
+        axes[-1, 0].set_xlabel("aircraft position from the station (bearing)")
+        # fixed margins: tight_layout costs more than the plot
+        fig.subplots_adjust(left=0.08, right=0.98, top=1 - 0.35 / fig.get_figheight(),
+                            bottom=0.5 / fig.get_figheight(), hspace=0.35)
+
+    def fill(self, results: dict[str, dict]) -> None:
+        """Give the Monte-Carlo points their data."""
+        for line, name, key in self.points:
+            line.set_ydata(results[name][key])
+
+    def takes(self, results: dict[str, dict]) -> bool:
+        """Would :class:`McFigure` of ``results`` be this figure, with points? (Same filters, runs
+        and covariance curves, nothing diverged, and the same scale.)"""
+        if list(results) != list(self.frame):
+            return False
+        for name, r in results.items():
+            f = self.frame[name]
+            if r["diverged"] or (r["runs"], r["truth"], f["diverged"]) != (f["runs"], f["truth"], 0):
+                return False
+            if not all(np.array_equal(r[k], f[k]) for k in COVARIANCE) or scale_top(r) != self.top[name]:
+                return False
+        return True
+
+    def render_ahead(self) -> None:
+        """Render the figure at the PNG's resolution without its points, spines and legend."""
+        for artist in self.later:
+            artist.set_visible(False)
+        self.fig.set_dpi(report.PNG_DPI)
+        self.fig.canvas.draw()
+
+    def finish(self, results: dict[str, dict], path) -> None:
+        """Draw the points, then the spines and legend, over the rendered frame; write the PNG."""
+        renderer = self.fig.canvas.get_renderer()
+        self.fill(results)
+        for line, _, _ in self.points:
+            line.draw(renderer)
+        for artist in self.later:
+            artist.set_visible(True)
+            artist.draw(renderer)
+        report.save_rendered_png(self.fig, path)
+
+
+def scale_top(r: dict) -> float:
+    """The top of a panel's y axis (see SCALE_FIT)."""
+    cov = float(np.percentile(r["cov_true_prior_deg"], 90))
+    shown = r.get("std_post_kept_deg" if r["diverged"] else "std_prior_deg")
+    mc = float(np.nanpercentile(shown, 90)) if shown is not None else 0.0
+    return 1.3 * (mc if mc > SCALE_FIT * cov else cov)
 
 
 def compass_ticks(bearing_deg: np.ndarray, swept_deg: np.ndarray) -> tuple[np.ndarray, list[str]]:
