@@ -61,7 +61,6 @@ class ProgressBar:
 
 def run(args: argparse.Namespace) -> int:
     from sim.montecarlo import plan_montecarlo, run_montecarlo
-    from sim.trajectory import generate
 
     s = common.scenario_from(args)
     runs = s.sim.runs if args.runs is None else args.runs
@@ -79,8 +78,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     write_outputs(results, out)
-    traj = generate(s, s.filter.step_s)
-    rows = summary_rows(s, traj, results)
+    rows = summary_rows(s, plan.setup.traj, results)
     doc = {"scenario": s.to_dict(), "filter_model": s.filter.model, "truth_model": s.truth.model,
            "runs": runs, "truth": truth, "seed": s.sim.seed,
            "circuits": list(CIRCUITS), "summary": rows,
