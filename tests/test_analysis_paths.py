@@ -116,5 +116,10 @@ def test_analysis_at_the_update_epochs_equals_every_step_there(name):
         for field in ("cal_sigma_prior_deg", "cal_sigma_post_deg", "cal_sigma_true_prior_deg",
                       "cal_sigma_true_post_deg"):
             np.testing.assert_allclose(getattr(a, field), getattr(b, field)[epochs], rtol=1e-9, atol=0)
+    # models that share arrays every 1 s share them at the epochs (the stepped-together shortcut needs it)
+    seen = [at.series(every[d].series) for d in DESIGNS]
+    for ms, d in zip(seen, DESIGNS, strict=True):
+        one_s, full = every[d].series, every["20"].series
+        assert (ms.Phi is seen[0].Phi) == (one_s.Phi is full.Phi) and (ms.Qd is seen[0].Qd) == (one_s.Qd is full.Qd)
     with pytest.raises(ValueError, match="every measurement"):
         analysis.analyse(s, traj, at=analysis.Epochs(np.setdiff1d(epochs, shots[:1]), len(traj.t)))

@@ -378,15 +378,15 @@ class Epochs:
         self.outside[self.steps] = False
         self._kept: dict[tuple[int, ...], tuple[object, ...]] = {}  # ids -> (sources..., result)
 
-    def _once(self, key_arrays: tuple, make):
-        key = tuple(id(a) for a in key_arrays)
+    def _once(self, key_arrays: tuple, make, what: str = ""):
+        key = (what, *(id(a) for a in key_arrays))
         if key not in self._kept:
             self._kept[key] = (*key_arrays, make())  # the sources kept alive: their ids stay theirs
         return self._kept[key][-1]
 
     def transitions(self, Phi: np.ndarray, Qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:func:`interval_transitions` of (Phi, Qd) to these epochs, computed once."""
-        return self._once((Phi, Qd), lambda: interval_transitions(Phi, Qd, self.steps))
+        return self._once((Phi, Qd), lambda: interval_transitions(Phi, Qd, self.steps), "transitions")
 
     def series(self, ms: ModelSeries) -> ModelSeries:
         """``ms`` seen at the epochs: step m goes from epoch m to m + 1, and P0 is carried from
@@ -394,11 +394,12 @@ class Epochs:
         def make() -> ModelSeries:
             Phi, Qd = self.transitions(ms.Phi, ms.Qd)
             k = self.steps
-            P0 = self._once((ms.Phi, ms.Qd, ms.P0), lambda: Phi[0] @ ms.P0 @ Phi[0].T + Qd[0])
-            D = self._once((ms.D,), lambda: ms.D[k])
-            R = self._once((ms.R,), lambda: ms.R[k])
-            return ModelSeries(ms.t[k], Phi[1:], Qd[1:], D, R, P0, ms.kinds)
-        return self._once((ms.Phi, ms.Qd, ms.D, ms.R, ms.P0), make)
+            P0 = self._once((ms.Phi, ms.Qd, ms.P0), lambda: Phi[0] @ ms.P0 @ Phi[0].T + Qd[0], "P0")
+            between = self._once((ms.Phi, ms.Qd), lambda: (Phi[1:], Qd[1:]), "between")
+            D = self._once((ms.D,), lambda: ms.D[k], "D")
+            R = self._once((ms.R,), lambda: ms.R[k], "R")
+            return ModelSeries(ms.t[k], *between, D, R, P0, ms.kinds)
+        return self._once((ms.Phi, ms.Qd, ms.D, ms.R, ms.P0), make, "series")
 
 
 def _stepped_together(s: Scenario, truth: ModelSeries, designs: list[FilterDesign],
