@@ -295,6 +295,8 @@ def test_block_form_refuses_bad_input():
         expm_lower(None, np.ones((3, 2)), np.eye(3))
     with pytest.raises(ValueError, match="non-finite"):
         expm_lower(None, np.full((2, 2), np.inf), np.eye(2))
+    with pytest.raises(ValueError, match="blocks"):
+        expm_lower(None, np.ones(3), np.ones(3))
     Eb, Ec, Ea = expm_lower(None, np.zeros((0, 4, 4)), np.zeros((0, 4, 4)))
     assert Eb is None and Ec.shape == Ea.shape == (0, 4, 4)
     # one c broadcast against a stack of a: a stack of exponentials

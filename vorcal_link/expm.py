@@ -267,6 +267,8 @@ def expm_lower(b: np.ndarray | None, c: np.ndarray, a: np.ndarray
     block (:class:`LowerBlocks`); its E_b = exp(-a^T) = exp(a)^-T is then not returned (None)."""
     c, a = np.asarray(c, float), np.asarray(a, float)
     b = None if b is None else np.asarray(b, float)
+    if a.ndim < 2 or c.ndim < 2 or (b is not None and b.ndim < 2):
+        raise ValueError("expm_lower needs blocks b (p, p), c (q, p), a (q, q) (or stacks of them)")
     q = a.shape[-1]
     p = q if b is None else b.shape[-1]
     if a.shape[-2:] != (q, q) or c.shape[-2:] != (q, p) or (b is not None and b.shape[-2:] != (p, p)):
