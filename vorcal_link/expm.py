@@ -27,8 +27,6 @@ the (much larger) exp(-A^T) never leaks into it through pivoting.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 THETA = {3: 1.495585217958292e-2, 5: 2.539398330063230e-1, 7: 9.504178996162932e-1,
@@ -50,7 +48,6 @@ PADE = {
 }
 
 
-@dataclass(frozen=True)
 class LowerBlocks:
     """A stack of block lower-triangular matrices X = [[b, 0], [c, a]], held as its blocks b (k, p, p),
     c (k, q, p) and a (k, q, q). It has what the algorithm asks of a matrix (@, +, -, a scalar *),
@@ -62,23 +59,24 @@ class LowerBlocks:
     the same matrix commute) is b b' = s s' (a' a)^T = s s' (a a')^T, a sum of two with one sign
     keeps it. Anything else (a sum of mixed signs, the Pade solve) works on b itself."""
 
-    b: np.ndarray | None
-    c: np.ndarray
-    a: np.ndarray
-    sign: float = 1.0  # b = sign * a^T where b is None
+    __slots__ = ("b", "c", "a", "sign")  # a plain class: the algorithm makes dozens a chunk
+
+    def __init__(self, b: np.ndarray | None, c: np.ndarray, a: np.ndarray, sign: float = 1.0):
+        self.b, self.c, self.a = b, c, a
+        self.sign = sign  # b = sign * a^T where b is None
 
     @property
     def b_(self) -> np.ndarray:
         """The b block, formed from a where it is implied."""
         if self.b is not None:
             return self.b
-        aT = np.swapaxes(self.a, -1, -2)
+        aT = self.a.swapaxes(-1, -2)
         return aT if self.sign > 0 else -aT
 
     def __matmul__(self, o: LowerBlocks) -> LowerBlocks:
         if self.b is None and o.b is None:
             # c b' = s' c a'^T: one product fewer, and no b b'
-            cb = self.c @ np.swapaxes(o.a, -1, -2)
+            cb = self.c @ o.a.swapaxes(-1, -2)
             ac = self.a @ o.c
             c = ac + cb if o.sign > 0 else ac - cb
             return LowerBlocks(None, c, self.a @ o.a, self.sign * o.sign)
@@ -92,7 +90,7 @@ class LowerBlocks:
             if self.sign == o.sign:
                 return LowerBlocks(None, c, a, self.sign)
             # b +- b' = s a^T -+ s a'^T = s (a -+ a')^T (V -+ U's b blocks): one sum, a transposed view
-            b = np.swapaxes((np.subtract if op is np.add else np.add)(self.a, o.a), -1, -2)
+            b = (np.subtract if op is np.add else np.add)(self.a, o.a).swapaxes(-1, -2)
             return LowerBlocks(b if self.sign > 0 else -b, c, a)
         return LowerBlocks(op(self.b_, o.b_), c, a)
 
@@ -125,22 +123,17 @@ def _eye(A: np.ndarray | LowerBlocks) -> np.ndarray | LowerBlocks:
     return np.eye(A.shape[-1])
 
 
-def _column_sums(X: np.ndarray) -> np.ndarray:
-    """Each matrix's column sums (k, 1, n), as a product with a row of ones: far quicker than
-    X.sum(axis=-2) on a stack of small matrices."""
-    return np.ones(X.shape[:-2] + (1, X.shape[-2])) @ X
-
-
 def _norm1(A: np.ndarray | LowerBlocks) -> np.ndarray:
     """The 1-norm of each matrix of a stack: its largest column sum of magnitudes (of a block
-    lower-triangular one: the first block column's sums run over b and c, the second's over a)."""
+    lower-triangular one: the first block column's sums run over b and c, the second's over a;
+    the sums as products with a vector of ones, far quicker than .sum(axis=-2) on small blocks)."""
     if isinstance(A, LowerBlocks):
         absa = np.abs(A.a)
+        one_q = np.ones(absa.shape[-1])
         # where b = +-a^T is implied, |b|'s column sums are |a|'s row sums
-        b_sums = np.swapaxes(absa @ np.ones(absa.shape[-1:] + (1,)), -1, -2) if A.b is None else \
-            _column_sums(np.abs(A.b))
-        first = b_sums + _column_sums(np.abs(A.c))
-        return np.maximum(first.max(axis=(-2, -1)), _column_sums(absa).max(axis=(-2, -1)))
+        b_sums = absa @ one_q if A.b is None else np.ones(A.b.shape[-1]) @ np.abs(A.b)
+        first = b_sums + one_q @ np.abs(A.c)
+        return np.maximum(first.max(axis=-1), (one_q @ absa).max(axis=-1))
     return np.abs(A).sum(axis=-2).max(axis=-1)
 
 
@@ -150,7 +143,7 @@ def _abs_power_norm(A: np.ndarray | LowerBlocks, p: int) -> np.ndarray:
     if isinstance(A, LowerBlocks):
         q = A.c.shape[-1]
         absca = np.abs(np.concatenate([A.c, A.a], axis=-1))  # w [|c|, |a|] in one product
-        absb = np.swapaxes(absca[..., q:], -1, -2) if A.b is None else np.abs(A.b)
+        absb = absca[..., q:].swapaxes(-1, -2) if A.b is None else np.abs(A.b)
         v = np.ones(A.c.shape[:-2] + (1, q))
         w = np.ones(A.a.shape[:-2] + (1, A.a.shape[-1]))
         for _ in range(p):
@@ -279,7 +272,8 @@ def expm_lower(b: np.ndarray | None, c: np.ndarray, a: np.ndarray
     stack = np.broadcast_shapes(*(x.shape[:-2] for x in (b, c, a) if x is not None))
 
     def flat(x: np.ndarray) -> np.ndarray:
-        return np.broadcast_to(x, stack + x.shape[-2:]).reshape((-1,) + x.shape[-2:])
+        x = x if x.shape[:-2] == stack else np.broadcast_to(x, stack + x.shape[-2:])
+        return x.reshape((-1,) + x.shape[-2:])
 
     X = LowerBlocks(None if b is None else flat(b), flat(c), flat(a), -1.0)
     out = [None if b is None else np.empty_like(X.b), np.empty_like(X.c), np.empty_like(X.a)]
