@@ -20,6 +20,7 @@ the preparation failed, :func:`prepared` gives None and the plot function draws 
 
 from __future__ import annotations
 
+import gc
 import importlib
 import multiprocessing
 import os
@@ -88,12 +89,17 @@ def _serve(jobs, parent_end, preload: tuple[str, ...]) -> None:
     _die_with_parent()
     from . import report
 
-    report.load_plotting(skip_docs=True)
-    for name in preload:
-        try:
-            importlib.import_module(name)
-        except Exception:  # noqa: BLE001, S112 - a job that needs it fails and says so
-            continue
+    gc.disable()  # the imports make no garbage worth a collection, only objects that live on
+    try:
+        report.load_plotting(skip_docs=True)
+        for name in preload:
+            try:
+                importlib.import_module(name)
+            except Exception:  # noqa: BLE001, S112 - a job that needs it fails and says so
+                continue
+    finally:
+        gc.freeze()  # and later collections need not scan them again
+        gc.enable()
     drawers = _Drawers(_cores())
     ahead: bytes | None = None  # a message read to see whether another job waits
     while True:
