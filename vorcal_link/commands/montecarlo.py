@@ -215,15 +215,15 @@ class McFigure:
     against the covariance sigma (lines: true, dotted: claimed), one panel per filter.
 
     Built from :func:`plot_inputs`, or from :func:`frame_inputs` with the Monte-Carlo points
-    still empty. :meth:`render_ahead` then renders everything but those points, the frame
-    (spines) and the legend, which are drawn over it by :meth:`finish` in the order a full draw
-    uses (points, then spines at z-order 2.5, then the legend at 5)."""
+    still empty. :meth:`render_ahead` then renders everything but those points and the axes'
+    frames (spines), which are drawn over it by :meth:`finish` in the order a full draw uses
+    (points, then spines at z-order 2.5; the legend is outside the panels)."""
 
     def __init__(self, results: dict[str, dict]):
         self.frame = results
         self.top: dict[str, float] = {}
         self.points: list[tuple[Any, str, str]] = []  # (line, filter, key of its y data)
-        self.later: list[Any] = []  # spines and legends, drawn after the points
+        self.later: list[Any] = []  # spines (and a diverged panel's legend), drawn after the points
         fig, axes = report.subplots(len(results), 1, figsize=(9, 3.2 * len(results)), squeeze=False, sharex=True)
         self.fig = fig
         for ax, (name, r) in zip(axes[:, 0], results.items(), strict=True):
@@ -250,12 +250,15 @@ class McFigure:
             ax.set_title(title, y=1.0)  # a fixed place: matplotlib's search for one costs a quarter of the figure
             ax.grid(True, alpha=0.3)
             self.later += ax.spines.values()
-            if ax is axes[0, 0] or lost:  # every panel draws the same series: one legend says it
+            if lost:  # the diverged runs' series is this panel's own
                 self.later.append(ax.legend(fontsize=7, ncol=3, loc="lower left"))
         axes[-1, 0].set_xlabel("aircraft position from the station (bearing)")
+        # every panel draws the same series: one legend under them says it, where no point can hide it
+        fig.legend(handles=axes[0, 0].get_lines(), fontsize=7, ncol=5, loc="lower center", frameon=False,
+                   handlelength=1.5, columnspacing=1.2)
         # fixed margins: tight_layout costs more than the plot
         fig.subplots_adjust(left=0.08, right=0.98, top=1 - 0.35 / fig.get_figheight(),
-                            bottom=0.5 / fig.get_figheight(), hspace=0.35)
+                            bottom=0.75 / fig.get_figheight(), hspace=0.35)
 
     def fill(self, results: dict[str, dict]) -> None:
         """Give the Monte-Carlo points their data."""
@@ -276,14 +279,14 @@ class McFigure:
         return True
 
     def render_ahead(self) -> None:
-        """Render the figure at the PNG's resolution without its points, spines and legend."""
+        """Render the figure at the PNG's resolution without its points and spines."""
         for artist in self.later:
             artist.set_visible(False)
         self.fig.set_dpi(report.PNG_DPI)
         self.fig.canvas.draw()
 
     def finish(self, results: dict[str, dict], path) -> None:
-        """Draw the points, then the spines and legend, over the rendered frame; write the PNG."""
+        """Draw the points, then the spines, over the rendered frame; write the PNG."""
         renderer = self.fig.canvas.get_renderer()
         self.fill(results)
         for line, _, _ in self.points:
