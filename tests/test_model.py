@@ -217,7 +217,7 @@ def _expm_power_series(M: np.ndarray, max_terms: int = 40) -> np.ndarray:
 
 
 def test_van_loan_expm_equals_the_power_series():
-    """discretize (scipy's expm, one matrix and a stack) against the summed power series."""
+    """discretize (the block Van Loan exponential, one matrix and a stack) against the summed power series."""
     A = model.system_matrix(np.radians([60, 45]), [80.0, -120.0], [60.0, 30.0], [1.0, -0.3], [-0.8, 1.2], S, "full")
     Qc = model.process_noise_intensity(S)
     n = model.N
