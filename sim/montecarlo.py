@@ -437,7 +437,8 @@ def _setup(s: Scenario, designs: list[FilterDesign], kind: str) -> tuple[_Setup,
         Phi, Qd = at.transitions(fs.Phi, fs.Qd)  # filters on the truth's dynamics share its composition
         claimed = cov[d.name].claimed
         avail = cov[d.name].available
-        D, R = kalman.select_rows(fs.D[epochs], fs.R[epochs], avail)
+        at_epochs = at.series(fs)  # the analysis made it: D and R sliced once
+        D, R = kalman.select_rows(at_epochs.D, at_epochs.R, avail)
         no_gain = np.zeros((fs.n, fs.D.shape[-2]))
         per[d.name] = {
             "design": d, "Phi": Phi, "Qd": Qd, "D": D, "R": R, "available": avail,

@@ -256,7 +256,6 @@ def test_stopping_the_worker_ends_its_drawing_children(tmp_path, monkeypatch):
     assert wait_for(lambda: not any(alive(k) for k in kids), 60), "a drawing child outlived the worker"
 
 
-
 def remember(value: str) -> str:
     return value
 

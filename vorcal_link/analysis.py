@@ -376,7 +376,7 @@ class Epochs:
         self.steps = np.asarray(steps, int)
         self.outside = np.ones(length, bool)
         self.outside[self.steps] = False
-        self._kept: dict[tuple[int, ...], tuple[object, ...]] = {}  # ids -> (sources..., result)
+        self._kept: dict[tuple, tuple] = {}  # (what, ids...) -> (sources..., result)
 
     def _once(self, key_arrays: tuple, make, what: str = ""):
         key = (what, *(id(a) for a in key_arrays))

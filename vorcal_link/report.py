@@ -128,6 +128,8 @@ def plain_log_labels(axis: Any) -> None:
 
 
 PNG_DPI = 110
+
+
 def save_png(fig: Any, path: Any) -> None:
     """Write ``fig`` as every command's PNGs are written: drawn at PNG_DPI on its Agg canvas (as
     ``savefig(dpi=PNG_DPI)`` draws it, the same pixels: tests/test_png.py), then :func:`write_png`."""

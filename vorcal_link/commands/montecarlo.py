@@ -186,8 +186,11 @@ def plot_inputs(results) -> dict[str, dict]:
 
 def frame_inputs(plan, runs: int) -> dict[str, dict]:
     """The part of :func:`plot_inputs` known before the runs (``plan``: sim.montecarlo.McPlan)."""
-    return {d.name: {**{k: plan.curves(d.name)[k] for k in COVARIANCE}, "runs": runs, "truth": plan.kind,
-                     "diverged": 0} for d in plan.designs}
+    out = {}
+    for d in plan.designs:
+        curves = plan.curves(d.name)
+        out[d.name] = {**{k: curves[k] for k in COVARIANCE}, "runs": runs, "truth": plan.kind, "diverged": 0}
+    return out
 
 
 def plot_montecarlo(results: dict[str, dict], path) -> None:
