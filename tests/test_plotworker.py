@@ -362,3 +362,32 @@ print("ok")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300,
                          env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+@pytest.mark.skipif(not plotworker.can_fork(), reason="no safe fork here")
+def test_the_command_draws_its_figure_on_the_frame_rendered_ahead(tmp_path, monkeypatch):
+    """`vorcal montecarlo` as shipped: its plotting process renders the frame while the runs go
+    and finishes the figure on it (the spy, inherited by the fork, says so), and the PNG is a
+    full draw's of the same results."""
+    from sim.montecarlo import run_montecarlo
+    from vorcal_link import cli, config
+
+    took = tmp_path / "took the frame"
+    original = montecarlo.McFigure.finish
+
+    def spy(self, results, path):
+        took.write_text("yes")
+        original(self, results, path)
+
+    monkeypatch.setattr(montecarlo.McFigure, "finish", spy)
+    out = tmp_path / "out"
+    sets = {"orbit.circuits": "1.0", "sim.seed": "2"}
+    argv = ["montecarlo", "--runs", "40", "--out", str(out)]
+    for k, v in sets.items():
+        argv += ["--set", f"{k}={v}"]
+    assert cli.main(argv) == 0
+    assert took.exists()
+    monkeypatch.setattr(montecarlo.McFigure, "finish", original)
+    results = run_montecarlo(config.load(overrides={k: float(v) for k, v in sets.items()}), 40)
+    montecarlo.plot_montecarlo(montecarlo.plot_inputs(results), tmp_path / "whole.png")
+    assert (out / "montecarlo.png").read_bytes() == (tmp_path / "whole.png").read_bytes()
