@@ -18,7 +18,8 @@ to epoch (each run's time average is one independent sample):
   model misses, E r^2 - Qd_m, is given as a share of the filter's prior variance P_prior, the
   part of the error it would leave unexplained at each update;
 * measurement (filter-independent): z - h(x_true), the readings against the model's h at the
-  true error state; its variance over R, per component, and its mean over its sigma.
+  true error state; its variance over R, per component, and its mean over its sigma (R each
+  shot's own, the body-frame resolver noise mapped into the platform angles as the filter's is).
 
 ``--truth linear`` draws the INS errors from the linear model instead (sim.truth) but still
 reads the sensors from the true geometry, so the two runs separate the mechanised INS from
@@ -103,7 +104,7 @@ def oracle_filter(s, design, data, Phi, Qd, rows: list[int], x_true: np.ndarray)
     for m, k in enumerate(data.epochs):
         f.propagate_with(Phi[m], Qd[m])
         sight.x_true = x_true[:, m]
-        f.update(data.z[:, m], data.lat[:, k], data.lon[:, k], data.alt[:, k])
+        f.update(data.z[:, m], data.lat[:, k], data.lon[:, k], data.alt[:, k], **data.shot_frame(m))
         out[:, m] = f.x
     return out
 
@@ -125,7 +126,6 @@ def main(argv: list[str] | None = None) -> int:
     setup, cov = _setup(s, designs, "nonlinear")
     rng = np.random.default_rng(args.seed)
     sight = TargetSight.from_scenario(s)
-    R = np.diag(sight.R)
     stats = {d.name: {"nees": Moments(), "e2P": Moments(), "e": Moments(), "P": Moments(), "cal": Moments(),
                       "e_oracle": Moments(), "cal_oracle": Moments()} for d in designs}
     sigma_cal = {d.name: cov[d.name].cal_sigma_true_post_deg for d in designs}  # at the epochs
@@ -139,7 +139,12 @@ def main(argv: list[str] | None = None) -> int:
         data = simulate(s, b - a, rng, truth=args.truth)
         x = data.x_true[:, setup.epochs]
         k = data.epochs
-        meas.add(sight.residual(data.z, sight.evaluate(x, Nav(data.lat[:, k], data.lon[:, k], data.alt[:, k]))))
+        # each shot's residual over the sigmas of the filter's own R there (body noise mapped)
+        a = data.attitude[:, k]
+        nav = Nav(data.lat[:, k], data.lon[:, k], data.alt[:, k], attitude=(a[..., 0], a[..., 1], a[..., 2]),
+                  body_los=(data.body_az, data.body_el))
+        sd = np.sqrt(np.diagonal(sight.covariance(nav), axis1=-2, axis2=-1))
+        meas.add(sight.residual(data.z, sight.evaluate(x, nav)) / sd)
         xf = x @ ref["S"].T
         dyn.add(xf[:, 1:] - np.einsum("mij,rmj->rmi", Phi[1:], xf[:, :-1]))
         for d in designs:
@@ -204,8 +209,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {name} | {np.mean(r2[:, i] / q[:, i]):.3f} | {share.mean():.2e} | {share.max():.2e} |")
         out["dynamics"][name] = {"r2_over_Qd": float(np.mean(r2[:, i] / q[:, i])),
                                  "share_of_prior": float(share.mean()), "share_max": float(share.max())}
-    mv = (meas.ss / meas.n).mean(axis=0) / R
-    mm = meas.mean().mean(axis=0) / np.sqrt(R)
+    mv = (meas.ss / meas.n).mean(axis=0)
+    mm = meas.mean().mean(axis=0)
     se_v = np.sqrt(2.0 / (meas.n * len(setup.epochs)))
     print(f"\nmeasurement at the true error state, z - h(x_true): variance / R (± {se_v:.4f}), mean / sigma")
     for j, name in enumerate(sight.names):

@@ -42,7 +42,7 @@ def flagged(s_filter, design, data, Phi, Qd) -> tuple[np.ndarray, np.ndarray]:
     out, ratio = [], []
     for m, k in enumerate(sortie_epochs(data)):
         f.propagate_with(Phi[m], Qd[m])
-        f.update(data.z[:, m], data.lat[:, k], data.lon[:, k], data.alt[:, k])
+        f.update(data.z[:, m], data.lat[:, k], data.lon[:, k], data.alt[:, k], **data.shot_frame(m))
         stat = f.window.statistic()
         nis, dof, shots = stat
         tested = (shots >= NIS_WINDOW_MIN_SHOTS) & (dof > 0)

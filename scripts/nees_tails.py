@@ -95,7 +95,7 @@ def run_filters(s, designs, runs: int, seed: int, oracle_rows: list[int] | None 
                 f.propagate_with(f_["Phi"][m], f_["Qd"][m])
                 if oracle_rows is not None:
                     f.sights[0].x_true = data.x_true[:, k]
-                acc = f.update(data.z[:, m], data.lat[:, k], data.lon[:, k], data.alt[:, k])
+                acc = f.update(data.z[:, m], data.lat[:, k], data.lon[:, k], data.alt[:, k], **data.shot_frame(m))
                 gated[:, m] = (~acc).sum(axis=1)
                 c[:, m] = nees_split(data.x_true[:, k] @ f_["S"].T - f.x, f.P)
             out[f"{d.name}_c"].append(c)

@@ -96,17 +96,16 @@ def sources(u: Setup) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         on = (np.arange(n) == i).astype(float)
         _, Qd_i = model.discretize(A, np.diag(qc * on), dt)
         out[space.names[i]] = (np.diag(p0 * on), Qd_i, zero_R)
+    parts = analysis.noise_parts(s, u.traj, truth.R)  # each sensor's own noise, the resolvers' mapped
     for target in sorted({0, *s.sensors.target_cycle}):
         shots = u.targets == target
         for j, row in enumerate(model.MEASUREMENTS):
             R = zero_R.copy()
-            R[shots, j, j] = truth.R[shots, j, j]
+            R[shots] = parts[j, shots]
             out[f"{row} noise, {target_name(s, target)}"] = (np.zeros((n, n)), zero_Q, R)
     names = [nm for kind, rows in measurement_blocks(s) for nm in analysis.ROW_NAMES[kind][:rows]]
     for j in range(3, len(names)):  # GNSS rows, where the scenario has them
-        R = zero_R.copy()
-        R[:, j, j] = truth.R[:, j, j]
-        out[f"{names[j]} noise"] = (np.zeros((n, n)), zero_Q, R)
+        out[f"{names[j]} noise"] = (np.zeros((n, n)), zero_Q, parts[j])
     return out
 
 

@@ -49,7 +49,7 @@ def calibration_errors(s: Scenario, data: SortieData, lat, lon, x_true) -> tuple
     err, sig = [], []
     for m, k in enumerate(data.epochs):
         f.propagate_with(Phi[m], Qd[m])
-        f.update(data.z[:, m], lat[:, k], lon[:, k], data.alt[:, k])
+        f.update(data.z[:, m], lat[:, k], lon[:, k], data.alt[:, k], **data.shot_frame(m))
         err.append(calibration_error_deg(x_true[:, k, :2] - f.x[:, :2], bearing[k], rho[k]))
         sig.append(np.median(analysis.cal_sigma_deg(f.P[:, :2, :2], bearing[k], rho[k])))
     return np.stack(err, axis=1), np.array(sig)

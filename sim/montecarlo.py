@@ -7,7 +7,8 @@ Two truths, one set of filters:
   epochs through the composed transition and noise (exact in distribution), or at every 1 s
   step as :func:`sim.truth.sample_linear_errors` does. The measurement is linear in it,
   y_m = D_t,m x_m + w_m, with w drawn as the simulator draws its sensor noise (triangular or
-  Gaussian range noise, Gaussian resolver noise, the scenario's outliers and azimuth bias).
+  Gaussian range noise, Gaussian resolver noise, the scenario's outliers and azimuth bias), the
+  resolvers' in the body frame and mapped to the platform angles as the filters' R is.
   Each filter applies the gains that :func:`vorcal_link.analysis.filter_covariance` stored on
   its own model, so P and K are shared by all runs and only x_hat carries the run axis:
 
@@ -56,9 +57,11 @@ from vorcal_link.filters import (
     ModelSeries,
     full_series,
     gain_mask,
+    laser_nav,
     measurement_blocks,
     state_selection,
 )
+from vorcal_link.measurements import sight_noise_map
 from vorcal_link.trajectory import Trajectory
 
 from . import sensors
@@ -278,6 +281,10 @@ def linear_sortie(s: Scenario, traj: Trajectory, epochs: np.ndarray, runs: int, 
     else:
         raise ValueError(f"unknown truth sampling {sampling!r} (epochs or steps)")
     w = stacked_noise(s, (runs, len(epochs)), rng)
+    # the resolvers' noise is drawn in the body frame and reaches the fused platform angles through
+    # the map the filter's R is made with (filters.laser_nav): the same per-shot R by construction
+    T = sight_noise_map(laser_nav(s, traj))[epochs]
+    w[..., :3] = np.einsum("mij,rmj->rmi", T, w[..., :3])
     avail = analysis.availability(s, traj)[epochs]
     return x, (np.einsum("mij,rmj->rmi", series.D[epochs], x) + w) * avail
 
@@ -390,7 +397,8 @@ def nonlinear_filter(s: Scenario, design: FilterDesign, data: SortieData, Phi: n
         x_prior[:, m], P_prior[:, m] = f.x, f.P
         if (j := laser_at.get(int(k))) is not None:
             target = 0 if data.target is None else int(data.target[j])
-            accepted[:, m, :3] = f.update(z[:, j], data.lat[:, k], data.lon[:, k], data.alt[:, k], target=target)
+            accepted[:, m, :3] = f.update(z[:, j], data.lat[:, k], data.lon[:, k], data.alt[:, k], target=target,
+                                          **data.shot_frame(j))
         if (j := gnss_at.get(int(k))) is not None and design.uses_kind("gnss"):
             nav = Nav(data.lat[:, k], data.lon[:, k], data.alt[:, k])
             fix = fix_offset(data.gnss_lat[:, j], data.gnss_lon[:, j], data.gnss_alt[:, j], nav)

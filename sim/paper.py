@@ -39,6 +39,7 @@ from vorcal_link.filters import (
     filter_series,
     full_series,
     gain_mask,
+    stacked_measurements,
     state_selection,
 )
 from vorcal_link.trajectory import Trajectory
@@ -205,7 +206,7 @@ class Bench:
         if bad:
             raise ValueError(f"Bench.derive cannot change the dynamics: {sorted(bad)}")
         s2 = self.s.replace(**overrides)
-        R = np.broadcast_to(model.measurement_noise(s2), self.truth.R.shape)
+        R = stacked_measurements(s2, self.traj)[1]  # the sensors' noise as the fused rows carry it
         P0 = model.initial_covariance(s2)
         return Bench(s2, self.traj, dataclasses.replace(self.truth, R=R, P0=P0),
                      dataclasses.replace(self.filt, R=R, P0=P0))

@@ -56,6 +56,12 @@ class SortieData:
     def t_meas(self) -> np.ndarray:
         return self.traj.t[self.epochs]
 
+    def shot_frame(self, j: int) -> dict[str, tuple[np.ndarray, ...]]:
+        """The frame shot ``j`` was read in, as :meth:`ErrorStateFilter.update` takes it: the
+        INS attitude at the shot and the resolvers' body-frame angles, (runs,) each."""
+        a = self.attitude[:, self.epochs[j]]
+        return {"attitude": (a[:, 0], a[:, 1], a[:, 2]), "body_los": (self.body_az[:, j], self.body_el[:, j])}
+
     @property
     def z(self) -> np.ndarray:
         """(runs, M, 3) the filter's measurement: range, platform azimuth, platform elevation."""

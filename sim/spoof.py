@@ -128,7 +128,7 @@ def fly(s: Scenario, runs: int, rng: np.random.Generator, truth: str = "nonlinea
         if (j := laser_at.get(int(k))) is not None:
             target = 0 if data.target is None else int(data.target[j])
             for f in (ref, aided):
-                f.update(data.z[:, j], nav.lat, nav.lon, nav.alt, target=target)
+                f.update(data.z[:, j], nav.lat, nav.lon, nav.alt, target=target, **data.shot_frame(j))
         if (j := gnss_at.get(int(k))) is not None and fix_type[j] >= simgnss.GPS_FIX_TYPE_3D_FIX:
             # the gateway's check against the reference (integrity.GnssIntegrity.check, per run)
             clat, clon, _ = model.corrected_position(ref.full_state(), nav.lat, nav.lon, nav.alt)

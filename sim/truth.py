@@ -2,12 +2,13 @@
 
     x_0 ~ N(0, P0),   x_{k+1} = Phi_k x_k + w_k,   w_k ~ N(0, Qd_k)
 
-with Phi_k, Qd_k from :func:`vorcal_link.filters.full_series` for ``truth.model``. Qd_k is only
-semi-definite (the INS states get noise only through the Markov states) and its entries span
-twenty orders of magnitude (gyro drift vs. baro noise), so a plain Cholesky fails and a plain
-eigen-decomposition loses the small states in round-off. :func:`psd_sqrt` therefore scales Qd
-to unit diagonal first, takes the eigen-decomposition of that correlation matrix, clips the
-tiny negative eigenvalues to zero and scales back: L L^T = Qd, no jitter added.
+with Phi_k, Qd_k from :func:`vorcal_link.filters.full_series` for ``truth.model``. The entries
+of Qd_k span twenty orders of magnitude (gyro drift vs. baro noise), so a plain Cholesky fails
+and a plain eigen-decomposition loses the small states in round-off. :func:`psd_sqrt` therefore
+scales Qd to unit diagonal first (a correlation matrix, well conditioned for the 1 s steps) and
+takes its Cholesky factor, which is a smooth function of Qd: a seeded sample moves by rounding
+when Qd does. The eigen-decomposition, whose eigenvectors turn freely inside a nearly degenerate
+eigenspace, is only the fallback for a matrix that is not positive definite on its support.
 
 Also here: the map from an error state to the INS-indicated position, the exact inverse of
 :func:`vorcal_link.model.corrected_position`.
@@ -26,13 +27,35 @@ from vorcal_link.trajectory import Trajectory
 def psd_sqrt(Q: np.ndarray) -> np.ndarray:
     """L (..., n, n) with L L^T = Q for symmetric positive semi-definite Q (..., n, n).
 
-    Q = S C S with S = diag(sqrt(diag Q)); C = V diag(lam) V^T; L = S V diag(sqrt(max(lam, 0))).
+    Q = S C S with S = diag(sqrt(diag Q)). States of zero variance (zero rows and columns, e.g.
+    every state of the interval noise before the first step) are left out: C is factored on the
+    support, with the identity standing in elsewhere, and L's rows there are zero. Where C is
+    positive definite L = S chol(C), lower triangular; a matrix whose Cholesky fails (rank
+    deficient on its support) takes C = V diag(lam) V^T, L = S V diag(sqrt(max(lam, 0))) instead,
+    each matrix of the stack on its own.
     """
+    Q = np.asarray(Q, float)
     d = np.sqrt(np.clip(np.diagonal(Q, axis1=-2, axis2=-1), 0.0, None))
-    scale = np.where(d > 0, d, 1.0)
-    C = Q / (scale[..., :, None] * scale[..., None, :])
-    lam, V = np.linalg.eigh(C)
-    return scale[..., :, None] * V * np.sqrt(np.clip(lam, 0.0, None))[..., None, :]
+    support = d > 0
+    scale = np.where(support, d, 1.0)
+    on = support[..., :, None] & support[..., None, :]
+    C = np.where(on, Q / (scale[..., :, None] * scale[..., None, :]), np.eye(Q.shape[-1]))
+    try:
+        Lc = np.linalg.cholesky(C)
+    except np.linalg.LinAlgError:  # some matrix of the stack is not positive definite: one by one
+        flat = C.reshape((-1,) + C.shape[-2:])
+        Lc = np.stack([_factor(c) for c in flat]).reshape(C.shape)
+    return (scale * support)[..., :, None] * Lc
+
+
+def _factor(C: np.ndarray) -> np.ndarray:
+    """F with F F^T = C (n, n): its Cholesky factor, or where C is only semi-definite the
+    eigen square root V diag(sqrt(max(lam, 0)))."""
+    try:
+        return np.linalg.cholesky(C)
+    except np.linalg.LinAlgError:
+        lam, V = np.linalg.eigh(C)
+        return V * np.sqrt(np.clip(lam, 0.0, None))[None, :]
 
 
 def sample_linear_errors(

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
 
-from vorcal_link import config, geometry, kalman, measurements, model
+from vorcal_link import attitude, config, geometry, kalman, measurements, model
 from vorcal_link.config import ConfigError, Scenario
 from vorcal_link.estimator import ErrorStateFilter
 from vorcal_link.filters import DESIGNS, FilterDesign, filter_indices
@@ -204,3 +204,140 @@ def test_targets_and_gnss_sections_parse_and_bad_input_is_named():
         Scenario().replace(**{"gnss.outages_s": [10.0]})
     with pytest.raises(ConfigError, match="lat_deg and lon_deg"):
         config.from_dict({"targets": [{"lat_deg": 60.0}]})
+
+
+# --------------------------------------------------------------------------- resolver noise in the platform frame
+
+# (body az, body el, roll, pitch, yaw), deg: level, the nominal orbit's bank with the station
+# abeam, steep banks, pitched, high and low lines of sight, any heading
+SHOT_FRAMES = [(90, 1.7, 0, 0, 30), (90, 1.7, 7.4, 0, 200), (60, 10, 60, 0, 45), (-120, 70, 45, 15, 300),
+               (10, -60, -70, -20, 120), (175, 35, 30, 5, 0), (-30, 80, 80, 0, 90)]
+
+
+def platform_differences(az, el, roll, pitch, yaw, h=1e-6) -> np.ndarray:
+    """d(az_p, el_p)/d(az_b, el_b) by central differences of attitude.platform_angles."""
+    fd = np.zeros((2, 2))
+    for j, (da, de) in enumerate([(h, 0.0), (0.0, h)]):
+        hi = np.array(attitude.platform_angles(az + da, el + de, roll, pitch, yaw))
+        lo = np.array(attitude.platform_angles(az - da, el - de, roll, pitch, yaw))
+        fd[:, j] = [model.wrap_pi(hi[0] - lo[0]), hi[1] - lo[1]]
+    return fd / (2 * h)
+
+
+@pytest.mark.parametrize("frame", SHOT_FRAMES)
+def test_platform_jacobian_equals_central_differences(frame):
+    a = np.radians(frame)
+    J = attitude.platform_jacobian(*a)
+    np.testing.assert_allclose(J, platform_differences(*a), rtol=0, atol=1e-8)
+    if frame[2] == frame[3] == 0:
+        np.testing.assert_allclose(J, np.eye(2), atol=1e-15)  # a level body: azimuth turns, nothing else
+    # vectorised: every frame at once gives the same
+    stack = attitude.platform_jacobian(*np.radians(np.array(SHOT_FRAMES, float)).T)
+    np.testing.assert_allclose(stack[SHOT_FRAMES.index(frame)], J, rtol=0, atol=1e-15)
+
+
+def shot_nav(frame, runs: int = 1) -> Nav:
+    a = np.radians(frame)
+    one = np.ones(runs)
+    return Nav(one * 0.9, one * 0.2, one * 1500.0, attitude=tuple(one * v for v in a[2:]),
+               body_los=(one * a[0], one * a[1]))
+
+
+def test_sight_covariance_is_what_platform_angles_make_of_body_noise():
+    """J R J^T against the sample covariance of body-frame noise pushed through the nonlinear
+    platform_angles, at a steep bank where it is far from R (so the unmapped R fails here)."""
+    s = Scenario()
+    sight = TargetSight.from_scenario(s)
+    frame = (60, 40, 50, 10, 30)
+    a = np.radians(frame)
+    n = 200_000
+    g = np.random.default_rng(5)
+    sd = np.sqrt(np.diag(sight.R)[1:])
+    az_b, el_b = a[0] + sd[0] * g.standard_normal(n), a[1] + sd[1] * g.standard_normal(n)
+    p = np.array(attitude.platform_angles(az_b, el_b, *a[2:]))
+    p0 = np.array(attitude.platform_angles(a[0], a[1], *a[2:]))
+    d = p - p0[:, None]
+    d[0] = model.wrap_pi(d[0])
+    sample = d @ d.T / n
+    R = sight.covariance(shot_nav(frame))[0]
+    assert R[0, 0] == sight.R[0, 0] and not R[0, 1:].any()  # the range is untouched
+    # each entry of a sample covariance of n Gaussian pairs has sd sqrt((S_ii S_jj + S_ij^2) / n)
+    Rg = R[1:, 1:]
+    se = np.sqrt((np.outer(np.diag(Rg), np.diag(Rg)) + Rg**2) / n)
+    assert (np.abs(sample - Rg) < 4.5 * se).all(), (sample, Rg)
+    assert (np.abs(sample - sight.R[1:, 1:]) > 20 * se).any()  # the unmapped R is far off here
+    assert abs(Rg[0, 1]) > 0.1 * np.sqrt(Rg[0, 0] * Rg[1, 1])  # and the mapped one correlated
+
+
+def test_sight_covariance_without_the_frame_is_r_and_broadcasts_over_runs():
+    s = Scenario()
+    sight = TargetSight.from_scenario(s)
+    nav = geometries(s, 4)
+    np.testing.assert_array_equal(sight.covariance(nav), np.broadcast_to(sight.R, (4, 3, 3)))
+    frames = SHOT_FRAMES[:4]
+    a = np.radians(np.array(frames, float)).T
+    many = Nav(nav.lat, nav.lon, nav.alt, attitude=tuple(a[2:]), body_los=tuple(a[:2]))
+    R = sight.covariance(many)
+    for i, f in enumerate(frames):
+        np.testing.assert_array_equal(R[i], sight.covariance(shot_nav(f))[0])
+    np.testing.assert_allclose(R[0], sight.R, rtol=1e-15, atol=1e-15 * sight.R[1, 1])  # level: J = I
+
+
+def test_analysis_r_is_the_resolver_noise_mapped_at_the_true_line_of_sight():
+    """The covariance analysis's R along the trajectory against the simulator's own line of
+    sight (sim.sensors) and central differences of platform_angles; on the nominal orbit (the
+    station abeam, so d az_p/d az_b = cos el_b / cos el_p exactly) the azimuth variance is
+    0.93 % larger than Table 2's."""
+    from sim.sensors import line_of_sight
+    from sim.trajectory import generate
+    from vorcal_link import analysis
+    from vorcal_link.filters import stacked_measurements
+
+    s = config.from_dict(WITH_TARGET)
+    traj = generate(s, s.filter.step_s)
+    _, R = stacked_measurements(s, traj)
+    R_b = TargetSight.from_scenario(s).R
+    aimed = analysis.laser_targets(s, traj)
+    targets = model.targets(s)
+    for k in list(np.flatnonzero(aimed == 0)[::7]) + list(np.flatnonzero(aimed == 1)[::7]):
+        u, _ = line_of_sight(traj.lat[k], traj.lon[k], traj.alt[k], targets[aimed[k]])
+        az, el = attitude.body_angles(u, traj.roll[k], 0.0, traj.heading[k])
+        J = platform_differences(az, el, traj.roll[k], 0.0, traj.heading[k])
+        np.testing.assert_allclose(R[k, 1:, 1:], J @ R_b[1:, 1:] @ J.T, rtol=1e-6, atol=1e-8 * R_b[1, 1])
+        assert R[k, 0, 0] == R_b[0, 0]
+    nominal = Scenario()
+    traj = generate(nominal, nominal.filter.step_s)
+    _, R = stacked_measurements(nominal, traj)
+    k = np.flatnonzero(analysis.measurement_schedule(nominal, traj))
+    u, _ = line_of_sight(traj.lat[k], traj.lon[k], traj.alt[k], model.Station.from_scenario(nominal))
+    az_b, el_b = attitude.body_angles(u, traj.roll[k], 0.0, traj.heading[k])
+    _, el_p = attitude.platform_angles(az_b, el_b, traj.roll[k], 0.0, traj.heading[k])
+    ratio = R[k, 1, 1] / R_b[1, 1]
+    np.testing.assert_allclose(ratio, (np.cos(el_b) / np.cos(el_p)) ** 2, rtol=1e-9)
+    assert 1.008 < ratio.mean() < 1.011
+
+
+def test_the_pipeline_fuses_each_shot_with_the_frame_its_angles_were_read_in(tmp_path, monkeypatch):
+    """Every laser shot of a recorded sortie reaches the filter with the INS attitude and the
+    resolvers' body angles, and they are the ones its platform angles were made from."""
+    from vorcal_link import cli
+    from vorcal_link.gateway import Gateway
+
+    path = tmp_path / "s.tlog"
+    assert cli.main(["sim", "--out", str(path), "--rate", "max", "--duration", "200"]) == 0
+    seen = []
+    plain = ErrorStateFilter.update
+
+    def spy(self, z, lat, lon, alt, available=None, target=0, **frame):
+        seen.append((np.array(z), frame))
+        return plain(self, z, lat, lon, alt, available, target, **frame)
+
+    monkeypatch.setattr(ErrorStateFilter, "update", spy)
+    Gateway(config.load(), str(path)).run()
+    assert len(seen) >= 6
+    sight = TargetSight.from_scenario(Scenario())
+    for z, frame in seen:
+        p_az, p_el = attitude.platform_angles(*frame["body_los"], *frame["attitude"])
+        np.testing.assert_allclose([p_az, p_el], z[0, 1:], rtol=0, atol=1e-12)
+        nav = Nav(np.ones(1), np.ones(1), np.ones(1), attitude=frame["attitude"], body_los=frame["body_los"])
+        assert sight.covariance(nav)[0, 1, 1] > 1.005 * sight.R[1, 1]  # banked: the mapped R is not R

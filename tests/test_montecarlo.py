@@ -54,6 +54,29 @@ def linear_draws(s, runs, seed):
     return traj, epochs, x, y
 
 
+def test_linear_truth_draws_the_noise_of_the_filters_own_r():
+    """Consistent by construction: the linear truth's measurement noise w = y - D_t x, whitened
+    with the filter's own per-shot R (the body-frame resolver noise mapped to the platform
+    angles), is white and of unit variance. A tight orbit banked 30 deg, 3 km above the station,
+    makes the map large (the azimuth variance about 1.9 x Table 2's), so the unmapped R fails here."""
+    from vorcal_link.measurements import TargetSight
+
+    s = S.replace(**{"sensors.range_noise": "gaussian", "orbit.radius_m": 3000.0, "orbit.speed_mps": 130.0,
+                     "orbit.altitude_m": 3000.0})
+    traj, epochs, x, y = linear_draws(s, 4000, 31)
+    series = full_series(s, traj, s.truth.model)
+    R = series.R[epochs]
+    w = y - np.einsum("mij,rmj->rmi", series.D[epochs], x)
+    u = np.einsum("mij,rmj->rmi", np.linalg.inv(np.linalg.cholesky(R)), w)  # white if R is w's covariance
+    n = u.shape[0] * u.shape[1]
+    lo, hi = scipy.stats.chi2.ppf([0.0005, 0.9995], n) / n
+    for j in range(3):
+        assert lo < np.mean(u[..., j] ** 2) < hi, (j, np.mean(u[..., j] ** 2))
+    assert abs(np.mean(u[..., 1] * u[..., 2])) < 3.3 / np.sqrt(n)
+    R_b = TargetSight.from_scenario(s).R
+    assert np.mean(w[..., 1] ** 2) / R_b[1, 1] > 1.5  # what the filter would miss without the map
+
+
 def test_truth_at_epochs_has_the_covariance_of_the_stepped_model():
     """Drawing the linear truth at the epochs through the composed transition and noise gives
     the covariance that stepping P_{k+1} = Phi P Phi^T + Qd second by second gives."""

@@ -194,6 +194,68 @@ def test_psd_sqrt_reproduces_semidefinite_qd_to_relative_precision():
     assert np.abs(err).max() < 1e-10
 
 
+def _eigen_sqrt(Q: np.ndarray) -> np.ndarray:
+    """The eigen square root psd_sqrt took before (scaled to unit diagonal): the control the
+    continuity test shows failing."""
+    d = np.sqrt(np.diagonal(Q, axis1=-2, axis2=-1))
+    lam, V = np.linalg.eigh(Q / (d[..., :, None] * d[..., None, :]))
+    return d[..., :, None] * V * np.sqrt(np.clip(lam, 0.0, None))[..., None, :]
+
+
+def _near_degenerate() -> np.ndarray:
+    """A covariance with widely spread scales whose correlation matrix repeats every eigenvalue
+    (to rounding), as two identical processes on two axes do: a 3 x 3 correlation block twice,
+    the states interleaved."""
+    g = np.random.default_rng(8)
+    B = g.standard_normal((3, 3))
+    A = B @ B.T + np.eye(3)
+    a = np.sqrt(np.diag(A))
+    C = np.kron(np.eye(2), A / np.outer(a, a))
+    p = g.permutation(6)
+    scale = 10.0 ** np.linspace(-9, 3, 6)
+    return C[np.ix_(p, p)] * np.outer(scale, scale)
+
+
+def test_psd_sqrt_factors_definite_singular_and_rank_deficient_matrices():
+    g = np.random.default_rng(3)
+    A = g.standard_normal((5, 5)) * 10.0 ** np.arange(-6, -1)[:, None]
+    pd = A @ A.T
+    zero_rows = np.zeros((7, 7))  # two states of exactly zero variance
+    keep = [0, 2, 3, 5, 6]
+    zero_rows[np.ix_(keep, keep)] = pd
+    B = g.standard_normal((5, 3))
+    deficient = B @ B.T  # rank 3 of 5
+    for Q in (pd, zero_rows, deficient, np.zeros((4, 4)), _near_degenerate()):
+        L = truth.psd_sqrt(Q)
+        d = np.sqrt(np.diag(Q))
+        s = np.where(d > 0, d, 1.0)
+        np.testing.assert_allclose((L @ L.T) / np.outer(s, s), Q / np.outer(s, s), rtol=0, atol=1e-13)
+    assert not truth.psd_sqrt(zero_rows)[[1, 4]].any()  # the zero-variance states get no noise
+    assert np.allclose(np.triu(truth.psd_sqrt(pd), 1), 0.0)  # Cholesky where it exists: lower triangular
+    # a stack mixing both kinds factors each on its own route
+    stack = np.stack([pd, deficient])
+    L = truth.psd_sqrt(stack)
+    np.testing.assert_allclose(L @ np.swapaxes(L, -1, -2), stack, rtol=0, atol=1e-13 * np.abs(stack).max())
+    np.testing.assert_array_equal(L[0], truth.psd_sqrt(pd))
+
+
+def test_psd_sqrt_is_continuous_where_the_eigen_root_jumps():
+    """A seeded linear-truth draw must not jump when Qd moves by rounding: perturbing Q by 1e-15
+    relative moves the factor by about that much, while the eigen root (its eigenvectors free to
+    turn in the repeated eigenspace) moves by O(1)."""
+    Q = _near_degenerate()
+    g = np.random.default_rng(9)
+    E = g.standard_normal(Q.shape)
+    Q2 = Q * (1.0 + 1e-15 * (E + E.T) / 2)
+    d = np.sqrt(np.diag(Q))[:, None]
+
+    def moved(f) -> float:
+        return float(np.abs((f(Q2) - f(Q)) / d).max())
+
+    assert moved(truth.psd_sqrt) < 1e-13
+    assert moved(_eigen_sqrt) > 1e-3  # the control: the old square root fails this test
+
+
 def test_linear_truth_covariance_matches_propagated_p():
     traj = generate(S, 1.0, 300.0)
     runs = 4000

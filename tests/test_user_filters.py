@@ -17,6 +17,7 @@ from vorcal_link.filters import (
     gain_mask,
     parse_filters,
     process_model,
+    stacked_measurements,
     treatment,
 )
 
@@ -114,8 +115,9 @@ def test_drop_adds_nothing_and_noise_scale_scales_the_added_noise():
     np.testing.assert_allclose(Q2 - Q1, Q1 - Qd_d, rtol=1e-7, atol=1e-12 * np.abs(Q1).max())
     R = [filter_series(s, traj, FilterDesign(n, keep, t, c)).R[0] for n, t, c in
          (("d", "drop", 1.0), ("n1", "noise", 1.0), ("n2", "noise", 2.0))]
-    np.testing.assert_allclose(R[0], model.measurement_noise(s), rtol=0, atol=0)
-    np.testing.assert_allclose(R[2] - R[1], R[1] - R[0], rtol=1e-12)
+    np.testing.assert_allclose(R[0], stacked_measurements(s, traj)[1][0], rtol=0, atol=0)  # the model's own R
+    # atol: the mapped R's angle block carries rounding-level cross terms (1e-23 rad^2)
+    np.testing.assert_allclose(R[2] - R[1], R[1] - R[0], rtol=1e-12, atol=1e-12 * R[0][1, 1])
     assert (np.diag(R[1]) > np.diag(R[0])).any()
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import kalman, model
+from . import kalman, measurements, model
 from .config import Scenario
 from .filters import (
     DESIGNS,
@@ -24,6 +24,7 @@ from .filters import (
     filter_series,
     full_series,
     gain_mask,
+    laser_nav,
     measurement_blocks,
     row_mask,
     state_selection,
@@ -164,7 +165,8 @@ def true_covariance(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, gains:
     x' = Phi_t x + w,            e' = (S Phi_t - Phi_f S) x + Phi_f e + S w
     at an update:  e+ = e - K (D_t - D_f S) x - K D_f e - K v
     The returned history is the covariance of e. ``P0_truth``, ``Qd_truth`` and ``R_truth``
-    replace the truth's sources, so the error budget can switch one on at a time.
+    replace the truth's sources, so the error budget can switch one on at a time (``R_truth``
+    one (m, m) for every step or one per step).
 
     When the filter's model is the truth's on its states (S Phi_t = Phi_f S at every step and
     D_t = D_f S at every update, as for a full or consider filter on its own dynamics), the
@@ -202,7 +204,7 @@ def _augmented_covariance(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, 
             Dt, Df = truth.D[k], filt.D[k]
             U[nt:, :nt] = -K @ (Dt - Df @ S)
             U[nt:, nt:] = np.eye(nf) - K @ Df
-            Rt = truth.R[k] if R_truth is None else R_truth
+            Rt = _at_step(truth.R if R_truth is None else R_truth, k)
             Z = U @ Z @ U.T
             Z[nt:, nt:] += K @ Rt @ K.T
         post[k] = Z[nt:, nt:]
@@ -213,6 +215,11 @@ def _augmented_covariance(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, 
             Qt = truth.Qd[k] if Qd_truth is None else Qd_truth[k]
             Z = F @ Z @ F.T + G @ Qt @ G.T
     return CovarianceRun(truth.t, prior, post, measured, gains)
+
+
+def _at_step(R: np.ndarray, k: int) -> np.ndarray:
+    """R at step k of a per-step series (K+1, m, m), or R itself when it is one (m, m)."""
+    return R[k] if R.ndim == 3 else R
 
 
 def _decoupled(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, measured: np.ndarray) -> bool:
@@ -248,7 +255,7 @@ def _error_covariance(truth: ModelSeries, filt: ModelSeries, S: np.ndarray, gain
         if avail[k].any():
             K = gains[k]
             L = eye - K @ filt.D[k]
-            Rt = truth.R[k] if R_truth is None else R_truth
+            Rt = _at_step(truth.R if R_truth is None else R_truth, k)
             E = L @ E @ L.T + K @ Rt @ K.T
         post[k] = E
         if k < steps - 1:
@@ -517,17 +524,35 @@ def error_budget(s: Scenario, traj: Trajectory, design: FilterDesign | None = No
         _, Qd_i = model.discretize(A, np.diag(qc * on), dt)
         sources[space.names[i]] = (np.diag(p0 * on), Qd_i, zero_R)
     names = [nm for kind, rows in measurement_blocks(s) for nm in ROW_NAMES[kind][:rows]]
+    parts = noise_parts(s, traj, truth.R)
     for j, name in enumerate(names):
         if not measured[:, j].any():
             continue
-        Rj = np.zeros((m, m))
-        Rj[j, j] = truth.R[0][j, j]
-        sources[f"{name} noise"] = (zero_P, zero_Q, Rj)
+        sources[f"{name} noise"] = (zero_P, zero_Q, parts[j])
     out = {}
     for name, (P0, Qd, Rs) in sources.items():
         run = true_covariance(truth, filt, S, claimed.gains, measured, P0_truth=P0, Qd_truth=Qd, R_truth=Rs)
         out[name] = cal_sigma_deg(run.post[:, :2, :2], bearing, rng)
     return out
+
+
+def noise_parts(s: Scenario, traj: Trajectory, R: np.ndarray) -> np.ndarray:
+    """R (K+1, m, m) along ``traj`` split by sensor noise source: parts (m, K+1, m, m) summing to R.
+
+    Each sensor's own noise is one source: the range, the resolvers' azimuth and elevation in
+    the body frame, each GNSS row. A resolver angle reaches both fused angles through the map T
+    of each shot (:func:`vorcal_link.measurements.sight_noise_map`, as R was made), so its part
+    is R_b,jj T[:, j] T[:, j]^T; every other row's is its own diagonal entry.
+    """
+    m = R.shape[-1]
+    parts = np.zeros((m,) + R.shape)
+    for j in range(m):
+        parts[j, :, j, j] = R[:, j, j]
+    T = measurements.sight_noise_map(laser_nav(s, traj))
+    R_b = measurements.TargetSight.from_scenario(s).R
+    for j in range(3):
+        parts[j, :, :3, :3] = R_b[j, j] * T[:, :, j, None] * T[:, None, :, j]
+    return parts
 
 
 def at_circuits(s: Scenario, traj: Trajectory, circuits: list[float]) -> list[int]:

@@ -60,6 +60,35 @@ def platform_angles(body_az, body_el, ins_roll, ins_pitch, ins_yaw) -> tuple[np.
     return angles(u_p)
 
 
+def platform_jacobian(body_az, body_el, ins_roll, ins_pitch, ins_yaw) -> np.ndarray:
+    """J (..., 2, 2) = d(az_p, el_p) / d(az_b, el_b) of :func:`platform_angles` at a shot.
+
+    The resolver noise is white in the body angles, so the platform angles the filter fuses
+    carry J R_b J^T. By the chain rule through u_p = C u_b:
+
+        du_b/d(az_b, el_b) = [(-ce sa, ce ca, 0), (-se ca, -se sa, -ce)]   (columns; c, s of az_b, el_b)
+        d az_p = (u_N du_E - u_E du_N) / h^2,   h = hypot(u_N, u_E)
+        d el_p = (u_D (u_N du_N + u_E du_E) / h - h du_D) / |u|^2
+
+    (|u| = 1 here; the az row is singular only straight up or down, where azimuth is undefined.)
+    """
+    az, el = np.broadcast_arrays(np.asarray(body_az, float), np.asarray(body_el, float))
+    ca, sa, ce, se = np.cos(az), np.sin(az), np.cos(el), np.sin(el)
+    B = np.zeros(az.shape + (3, 2))  # du_b / d(az_b, el_b)
+    B[..., 0, 0], B[..., 1, 0] = -ce * sa, ce * ca
+    B[..., 0, 1], B[..., 1, 1], B[..., 2, 1] = -se * ca, -se * sa, -ce
+    C = euler_to_dcm(ins_roll, ins_pitch, ins_yaw)
+    u = np.einsum("...ij,...j->...i", C, direction(az, el))
+    un, ue, ud = u[..., 0], u[..., 1], u[..., 2]
+    h2 = un**2 + ue**2
+    h = np.sqrt(h2)
+    n2 = h2 + ud**2
+    A = np.zeros(u.shape[:-1] + (2, 3))  # d(az_p, el_p) / du_p
+    A[..., 0, 0], A[..., 0, 1] = -ue / h2, un / h2
+    A[..., 1, 0], A[..., 1, 1], A[..., 1, 2] = ud * un / (h * n2), ud * ue / (h * n2), -h / n2
+    return A @ C @ B
+
+
 def body_angles(u_ned: np.ndarray, roll, pitch, yaw) -> tuple[np.ndarray, np.ndarray]:
     """Resolver azimuth/elevation of NED direction ``u_ned`` for a body at (roll, pitch, yaw):
     u_b = (C_b^n)^T u_n."""

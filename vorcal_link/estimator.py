@@ -176,7 +176,8 @@ class ErrorStateFilter:
         measurement. Returns the accepted mask (runs, m).
         """
         if mm.kind == "laser":
-            return self.update(z, nav.lat, nav.lon, nav.alt, available, target=mm.index)
+            return self.update(z, nav.lat, nav.lon, nav.alt, available, target=mm.index, attitude=nav.attitude,
+                               body_los=nav.body_los)
         self.flush()
         m = mm.size
         z = np.asarray(z, float).reshape(self.runs, m)
@@ -210,11 +211,14 @@ class ErrorStateFilter:
         return accept
 
     def update(self, z: np.ndarray, lat, lon, alt, available: np.ndarray | None = None,
-               target: int = 0) -> np.ndarray:
+               target: int = 0, attitude=None, body_los=None) -> np.ndarray:
         """Fuse range, LOS azimuth and LOS elevation ``z`` (runs, 3) to ``target`` (0 = the VOR
         station, 1.. the scenario's ``[[targets]]``, one model for all) taken at INS-indicated
         position ``lat, lon, alt`` (runs,). ``available`` (runs, 3) marks components that were
-        measured at all. Returns the accepted mask (runs, 3).
+        measured at all. ``attitude`` (INS roll, pitch, yaw) and ``body_los`` (the resolvers'
+        body-frame azimuth and elevation), each (runs,) or scalar, are the frame the angles were
+        read in: with both, R is the body-frame noise mapped into the platform angles
+        (:meth:`TargetSight.covariance`). Returns the accepted mask (runs, 3).
 
         The first shot (and the first after a re-acquisition) is a position fix: the closed-form
         inverse of the measurement (:func:`model.position_fix`) is the linearisation point, so
@@ -231,7 +235,8 @@ class ErrorStateFilter:
         if not self.design.uses_kind("laser"):
             return np.zeros((self.runs, 3), bool)
         lat, lon, alt = (self._per_run(a) for a in (lat, lon, alt))
-        nav = Nav(lat, lon, alt)
+        nav = Nav(lat, lon, alt, attitude=None if attitude is None else tuple(self._per_run(a) for a in attitude),
+                  body_los=None if body_los is None else tuple(self._per_run(a) for a in body_los))
         avail = np.ones((self.runs, 3), bool) if available is None else np.asarray(available, bool)
         avail = avail.reshape(self.runs, 3)
         lost = (self.streak >= REACQUIRE_AFTER).any(axis=1)

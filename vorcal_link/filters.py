@@ -207,6 +207,7 @@ def stacked_measurements(s: Scenario, traj: Trajectory, target_at: np.ndarray | 
     if target_at is None:
         target_at = analysis.laser_targets(s, traj)
     nav = measurements.Nav(traj.lat, traj.lon, traj.alt)
+    laser = laser_nav(s, traj, target_at)
     D_blocks, R_blocks = [], []
     sights = {i: measurements.TargetSight.from_scenario(s, i) for i in sorted({0, *s.sensors.target_cycle})}
     D_laser = np.zeros((len(traj), 3, space.n))
@@ -215,7 +216,7 @@ def stacked_measurements(s: Scenario, traj: Trajectory, target_at: np.ndarray | 
         if on.any():
             D_laser[on] = measurement_matrix_at(sight, traj.take(np.flatnonzero(on)))
     D_blocks.append(D_laser)
-    R_blocks.append(sights[0].covariance(nav))
+    R_blocks.append(sights[0].covariance(laser))  # every target's sensors are the same: one R_b
     x0 = np.zeros((len(traj), space.n))
     per_step = max(1.0, s.gnss.rate_hz * s.filter.step_s)
     for kind, _ in measurement_blocks(s)[1:]:
@@ -231,6 +232,28 @@ def stacked_measurements(s: Scenario, traj: Trajectory, target_at: np.ndarray | 
         R[:, a:a + Rb.shape[-1], a:a + Rb.shape[-1]] = Rb
         a += Rb.shape[-1]
     return np.concatenate(D_blocks, axis=1), R
+
+
+def laser_nav(s: Scenario, traj: Trajectory, target_at: np.ndarray | None = None):
+    """:class:`~vorcal_link.measurements.Nav` of the laser rows along ``traj``, with the frame
+    the resolvers read in: the trajectory's attitude as the INS's (roll, pitch 0, heading; the
+    analysis has no INS errors) and the true body-frame line of sight to the target aimed at
+    (``target_at`` as in :func:`stacked_measurements`; the station where none is). The laser R
+    along the trajectory is the body-frame noise mapped with it, and the linear truth draws its
+    angle noise through the same map."""
+    from . import analysis, measurements
+
+    if target_at is None:
+        target_at = analysis.laser_targets(s, traj)
+    aimed = np.where(target_at < 0, 0, target_at)
+    pitch = np.zeros_like(traj.roll)
+    az, el = np.empty(len(traj)), np.empty(len(traj))
+    for i in np.unique(aimed):
+        on = aimed == i
+        az[on], el[on] = measurements.true_body_los(traj.lat[on], traj.lon[on], traj.alt[on], traj.roll[on],
+                                                    pitch[on], traj.heading[on], model.targets(s)[i])
+    return measurements.Nav(traj.lat, traj.lon, traj.alt, attitude=(traj.roll, pitch, traj.heading),
+                            body_los=(az, el))
 
 
 def measurement_matrix_at(sight, traj: Trajectory) -> np.ndarray:

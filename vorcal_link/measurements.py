@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import geometry, model
+from . import attitude, geometry, model
 from .config import Scenario
 from .model import IDX, StateSpace, Station, _rotate_small, los_angles, wrap_pi
 
@@ -31,16 +31,47 @@ KINDS = ("laser", "gnss", "gnss_velocity")
 
 @dataclass(frozen=True)
 class Nav:
-    """INS-indicated position (rad, rad, baro m) and velocity (m/s) at a measurement."""
+    """INS-indicated position (rad, rad, baro m) and velocity (m/s) at a measurement.
+
+    For a laser shot, also the frame its angles were read in: ``attitude`` the INS roll, pitch
+    and yaw (rad) and ``body_los`` the resolvers' azimuth and elevation (rad, body frame). With
+    both, :meth:`TargetSight.covariance` maps the body-frame resolver noise into the platform
+    angles the filter fuses; without them it is not mapped (see there).
+    """
 
     lat: np.ndarray
     lon: np.ndarray
     alt: np.ndarray
     v_n: np.ndarray | float = 0.0
     v_e: np.ndarray | float = 0.0
+    attitude: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    body_los: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def sight_noise_map(nav: Nav) -> np.ndarray | None:
+    """T (..., 3, 3) = blockdiag(1, J) from the body-frame (range, az_b, el_b) noise to the fused
+    (range, az_p, el_p), J = :func:`vorcal_link.attitude.platform_jacobian` at the shot's body
+    angles and INS attitude; None when ``nav`` does not carry both. A shot's noise is T w_b, of
+    covariance T R T^T."""
+    if nav.attitude is None or nav.body_los is None:
+        return None
+    J = attitude.platform_jacobian(*nav.body_los, *nav.attitude)
+    shape = np.broadcast_shapes(np.shape(nav.lat), J.shape[:-2])
+    T = np.zeros(shape + (3, 3))
+    T[..., 0, 0] = 1.0
+    T[..., 1:, 1:] = J
+    return T
 
 
 # --------------------------------------------------------------------------- laser and resolvers
+
+
+def true_body_los(lat, lon, alt, roll, pitch, yaw, target: Station) -> tuple[np.ndarray, np.ndarray]:
+    """Resolver azimuth and elevation (rad, body frame, noise-free) of ``target`` from the
+    position ``lat, lon, alt`` at attitude ``roll, pitch, yaw``: where the covariance analysis,
+    which has no measured angles, evaluates the noise map of :func:`sight_noise_map`."""
+    rho, rng = _line_of_sight(*(np.asarray(a, float) for a in (lat, lon, alt)), target)
+    return attitude.body_angles(rho / rng[..., None], roll, pitch, yaw)
 
 
 def expected_measurement(x: np.ndarray, lat, lon, alt, station: Station, space: StateSpace | None = None) -> np.ndarray:
@@ -173,7 +204,20 @@ class TargetSight:
         return measurement_matrix(clat, clon, calt, self.target, self.space)
 
     def covariance(self, nav: Nav) -> np.ndarray:
-        return np.broadcast_to(self.R, np.shape(nav.lat) + (3, 3))
+        """R (..., 3, 3) of the fused (range, platform azimuth, platform elevation).
+
+        ``self.R`` is the sensors' own noise, diagonal in the body frame (Table 2). The platform
+        angles are a function of the body angles and the INS attitude, so where ``nav`` carries
+        both (:func:`sight_noise_map`) the noise is T R T^T: the angle block J R_ang J^T,
+        correlated in general, the range row unchanged (on the nominal orbit, banked 7.4 deg with
+        the station abeam, the azimuth variance is 0.93 % larger). Without them it is R itself,
+        which takes the body-frame variances as platform ones: exact for a level body (J is then
+        the identity), slightly optimistic in a bank.
+        """
+        T = sight_noise_map(nav)
+        if T is None:
+            return np.broadcast_to(self.R, np.shape(nav.lat) + (3, 3))
+        return T @ self.R @ np.swapaxes(T, -1, -2)
 
     def residual(self, z: np.ndarray, z_hat: np.ndarray) -> np.ndarray:
         return measurement_residual(z, z_hat)

@@ -716,10 +716,13 @@ class Pipeline:
         lat, lon, alt, _, _ = self.ins.position_at(t)
         roll, pitch, yaw = self.ins.attitude_at(t)
         z = np.full(3, np.nan)
+        frame = {}
         if "range" in p:
             z[0] = p["range"]
         if "az" in p:
             z[1], z[2] = attitude.platform_angles(p["az"], p["el"], roll, pitch, yaw)
+            # the frame the angles were read in: R maps the body-frame resolver noise with it
+            frame = {"attitude": (roll, pitch, yaw), "body_los": (p["az"], p["el"])}
         available = np.isfinite(z)
         self.last_measurement_t = t
         if self.in_outage:
@@ -730,7 +733,8 @@ class Pipeline:
             f = tr.filt
             f.flush()
             reopened = int(f.fixes_rejected[0] + f.reacquired[0])
-            accept = self._update_shot(f, np.where(available, z, 0.0)[None], lat, lon, alt, available[None], target)
+            accept = self._update_shot(f, np.where(available, z, 0.0)[None], lat, lon, alt, available[None], target,
+                                       **frame)
             if self.keep_history:
                 if f.fixes_rejected[0] + f.reacquired[0] > reopened:
                     tr.history.add_break()  # the covariance was re-opened: nothing smoothed across
@@ -896,9 +900,10 @@ class Pipeline:
         return 0 <= target <= len(self.s.targets)
 
     @staticmethod
-    def _update_shot(f: ErrorStateFilter, z, lat, lon, alt, available, target: int):
-        """A laser shot through the measurement model of its target."""
-        return f.update(z, lat, lon, alt, available=available, target=target)
+    def _update_shot(f: ErrorStateFilter, z, lat, lon, alt, available, target: int, **frame):
+        """A laser shot through the measurement model of its target (``frame``: the attitude and
+        body angles it was read with, :meth:`ErrorStateFilter.update`)."""
+        return f.update(z, lat, lon, alt, available=available, target=target, **frame)
 
     def _status(self, tr: Track, t: float, lat, lon, alt, true_pos) -> None:
         f = tr.filt
