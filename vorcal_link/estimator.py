@@ -211,7 +211,8 @@ class ErrorStateFilter:
         return accept
 
     def update(self, z: np.ndarray, lat, lon, alt, available: np.ndarray | None = None,
-               target: int = 0, attitude=None, body_los=None) -> np.ndarray:
+               target: int = 0, attitude=None, body_los=None,
+               about: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """Fuse range, LOS azimuth and LOS elevation ``z`` (runs, 3) to ``target`` (0 = the VOR
         station, 1.. the scenario's ``[[targets]]``, one model for all) taken at INS-indicated
         position ``lat, lon, alt`` (runs,). ``available`` (runs, 3) marks components that were
@@ -228,6 +229,10 @@ class ErrorStateFilter:
         fix and its shot are thrown out, the INS covariance is re-opened and this shot makes a
         new fix. Later shots are an iterated EKF update with per-component gating, decided on
         the prior.
+
+        ``about`` is the target's (h, D) at this filter's current estimate (``linearise`` of
+        :meth:`full_state` at this ``lat, lon, alt``), when the caller has it: the pipeline
+        linearises all its filters in one vectorised call, which costs what one filter's does.
         """
         self.flush()
         sight = self.sights[target]
@@ -243,7 +248,7 @@ class ErrorStateFilter:
         if lost.any():
             self._reopen(lost)
         if (self.fix == UNCONFIRMED).any():
-            self._confirm(sight, z, nav, avail)
+            self._confirm(sight, z, nav, avail, about)
         complete = avail[:, 0] & avail[:, 1]
         fixing = (self.fix == NO_FIX) & complete
         # no fix yet and no complete shot: nothing to linearise about, wait for one
@@ -256,12 +261,17 @@ class ErrorStateFilter:
         accept = None
         R_shot = sight.covariance(nav)
         for it in range(self.iterations + 1):
-            x_full = np.zeros((self.runs, self.space.n))
-            x_full[:, self.index] = x_i
             # D at the corrected position: the Jacobian of h about the current estimate
-            z_hat, D_full = sight.linearise(x_full, nav)
+            if x_i is x_prior and about is not None:
+                z_hat, D_full = about  # the estimate is where the caller linearised (no fix moved it)
+            else:
+                x_full = np.zeros((self.runs, self.space.n))
+                x_full[:, self.index] = x_i
+                z_hat, D_full = sight.linearise(x_full, nav)
             D, R = measurement_model(self.s, self.design, D_full, R_shot, self.rows)
-            y = sight.residual(z, z_hat) + np.einsum("rij,rj->ri", D, x_i - x_prior)
+            y = sight.residual(z, z_hat)
+            if x_i is not x_prior:
+                y = y + np.einsum("rij,rj->ri", D, x_i - x_prior)
             if it == 0:
                 K0, S = kalman.gain(P_prior, D, R)
                 d2 = y**2 / np.diagonal(S, axis1=-2, axis2=-1)
@@ -300,16 +310,21 @@ class ErrorStateFilter:
     def _per_run(self, a) -> np.ndarray:
         """``a`` as a float array (runs,): a view of it when it is one already."""
         a = np.asarray(a, float)
-        return a if a.shape == (self.runs,) else np.broadcast_to(a, (self.runs,))
+        if a.shape == (self.runs,):
+            return a
+        return np.full(self.runs, a) if a.ndim == 0 else np.broadcast_to(a, (self.runs,))  # full: cheaper for a scalar
 
-    def _confirm(self, sight: TargetSight, z: np.ndarray, nav: Nav, avail: np.ndarray) -> None:
+    def _confirm(self, sight: TargetSight, z: np.ndarray, nav: Nav, avail: np.ndarray,
+                 about: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """Test the shot against an unconfirmed fix: y^T S^-1 y ~ chi2(k) over its k measured
         components, on the prior. Agreeing shots count towards :data:`CONFIRM_SHOTS`; a
         contradicted fix is dropped (its INS covariance re-opened, so this shot fixes anew)."""
         testing = self.fix == UNCONFIRMED
-        x_full = np.zeros((self.runs, self.space.n))
-        x_full[:, self.index] = self.x
-        z_hat, D_full = sight.linearise(x_full, nav)
+        if about is None:
+            x_full = np.zeros((self.runs, self.space.n))
+            x_full[:, self.index] = self.x
+            about = sight.linearise(x_full, nav)
+        z_hat, D_full = about
         y = sight.residual(z, z_hat)
         D, R = measurement_model(self.s, self.design, D_full, sight.covariance(nav), self.rows)
         S = D @ self.P @ np.swapaxes(D, -1, -2) + R
@@ -362,7 +377,7 @@ class ErrorStateFilter:
         self.flush()
         ok = np.all(np.isfinite(self.P), axis=(-2, -1))
         try:  # one Cholesky for all runs is the cheap, usual case
-            np.linalg.cholesky(np.where(ok[:, None, None], self.P, np.eye(self.n)))
+            np.linalg.cholesky(self.P if ok.all() else np.where(ok[:, None, None], self.P, np.eye(self.n)))
             return ok
         except np.linalg.LinAlgError:
             return ok & np.all(np.linalg.eigvalsh(np.where(ok[:, None, None], self.P, np.eye(self.n))) > 0, axis=-1)

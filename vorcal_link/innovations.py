@@ -23,6 +23,7 @@ optimal gain, the masked rows of P D^T for a consider filter), is carried by eve
 from __future__ import annotations
 
 import math
+from itertools import accumulate
 
 import numpy as np
 
@@ -129,7 +130,7 @@ class InnovationWindow:
             off = ~on
             Sigma = np.where(off[:, :, None] | off[:, None, :], 0.0, Sigma) + np.eye(Y.shape[1]) * off[:, :, None]
         nis = np.einsum("ri,ri->r", Y, np.linalg.solve(Sigma, Y[..., None])[..., 0])
-        first = np.concatenate([[0], np.cumsum(self.sizes[:-1])]).astype(int)
+        first = list(accumulate(self.sizes[:-1], initial=0))  # each shot's first column
         shots = (np.add.reduceat(on, first, axis=1) > 0).sum(axis=1)
         return nis, on.sum(axis=1), shots
 

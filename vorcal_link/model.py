@@ -286,6 +286,23 @@ class Station:
         e.setflags(write=False)
         return e
 
+    @cached_property
+    def ned_matrix(self) -> np.ndarray:
+        """C_e^n at the station, computed once, read-only."""
+        C = geometry.ecef_to_ned_matrix(self.lat, self.lon)
+        C.setflags(write=False)
+        return C
+
+    def ned_offset(self, lat, lon, alt) -> np.ndarray:
+        """:func:`geometry.ned_offset` from this station, the same numbers, with its ECEF position
+        and frame computed once (every filter's status at every laser shot asks)."""
+        return np.einsum("...ij,...j->...i", self.ned_matrix, geometry.geodetic_to_ecef(lat, lon, alt) - self.ecef)
+
+    def bearing_and_distance(self, lat, lon, alt) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`geometry.bearing_and_distance` of a point from this station, the same numbers."""
+        v = self.ned_offset(lat, lon, alt)
+        return np.mod(np.arctan2(v[..., 1], v[..., 0]), 2 * np.pi), np.hypot(v[..., 0], v[..., 1])
+
 
 def targets(s: Scenario) -> list[Station]:
     """Where the laser can be aimed: target 0 is the VOR station, then the scenario's

@@ -729,12 +729,12 @@ class Pipeline:
             self.in_outage = False
             self._notice(t, "info", "laser measurements back after an outage")
         true_pos = self._truth_at(t)
-        for tr in self.tracks.values():
+        linearised = self._linearised(target, lat, lon, alt)
+        for tr, about in zip(self.tracks.values(), linearised, strict=True):
             f = tr.filt
-            f.flush()
             reopened = int(f.fixes_rejected[0] + f.reacquired[0])
             accept = self._update_shot(f, np.where(available, z, 0.0)[None], lat, lon, alt, available[None], target,
-                                       **frame)
+                                       about, **frame)
             if self.keep_history:
                 if f.fixes_rejected[0] + f.reacquired[0] > reopened:
                     tr.history.add_break()  # the covariance was re-opened: nothing smoothed across
@@ -751,7 +751,7 @@ class Pipeline:
             stat = f.window.statistic()
             tr.window_nis = tuple(v[0] for v in stat)
             tr.inconsistent = bool(inconsistent(f.window, self.s.filter.gate_probability, stat)[0])
-            self._status(tr, t, lat, lon, alt, true_pos)
+        self._statuses(t, lat, lon, alt, true_pos)
 
     def validity(self, tr: Track) -> str:
         """The validity a profile point from this filter gets now (see VALIDITY)."""
@@ -899,31 +899,50 @@ class Pipeline:
     def _has_target(self, target: int) -> bool:
         return 0 <= target <= len(self.s.targets)
 
-    @staticmethod
-    def _update_shot(f: ErrorStateFilter, z, lat, lon, alt, available, target: int, **frame):
-        """A laser shot through the measurement model of its target (``frame``: the attitude and
-        body angles it was read with, :meth:`ErrorStateFilter.update`)."""
-        return f.update(z, lat, lon, alt, available=available, target=target, **frame)
+    def _linearised(self, target: int, lat: float, lon: float, alt: float) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Every filter's (h, D) of the target's laser model at its own estimate, from one
+        vectorised call (each filter's own would cost about as much: arrays of one run are all
+        call overhead). The filters all share the scenario's state space and target models."""
+        filts = [tr.filt for tr in self.tracks.values()]
+        X = np.concatenate([f.full_state() for f in filts])  # flushed: each filter's estimate now
+        nav = measurements.Nav(*(np.full(len(filts), v, float) for v in (lat, lon, alt)))
+        h, D = filts[0].sights[target].linearise(X, nav)
+        return [(h[i:i + 1], D[i:i + 1]) for i in range(len(filts))]
 
-    def _status(self, tr: Track, t: float, lat, lon, alt, true_pos) -> None:
-        f = tr.filt
-        P = f.P[0]
-        clat, clon, _ = f.corrected_position(lat, lon, alt)
-        bearing, rng = geometry.bearing_and_distance(self.station.lat, self.station.lon, self.station.alt,
-                                                     clat[0], clon[0], alt)
-        nis_sum, dof, _ = tr.window_nis
-        nees = true_err = None
+    @staticmethod
+    def _update_shot(f: ErrorStateFilter, z, lat, lon, alt, available, target: int, about=None, **frame):
+        """A laser shot through the measurement model of its target (``frame``: the attitude and
+        body angles it was read with; ``about``: its linearisation, :meth:`ErrorStateFilter.update`)."""
+        return f.update(z, lat, lon, alt, available=available, target=target, about=about, **frame)
+
+    def _statuses(self, t: float, lat: float, lon: float, alt: float, true_pos) -> None:
+        """Every filter's status after a shot. Their corrected positions, bearings, sigma_cal and
+        (with a simulator's truth) NEES come from one vectorised call for all filters: on arrays
+        of one run each filter's own would cost as much, all of it call overhead."""
+        tracks = list(self.tracks.values())
+        clat, clon, _ = model.corrected_position(np.concatenate([tr.filt.full_state() for tr in tracks]), lat, lon, alt)
+        P_rr = np.stack([tr.filt.P[0, :2, :2] for tr in tracks])
+        bearing, rng = self.station.bearing_and_distance(clat, clon, alt)
+        sigma_cal = cal_sigma_deg(P_rr, bearing, rng)
+        nees = true_err = [None] * len(tracks)
         if true_pos is not None:
             m, n = geometry.radii(lat)
-            e = np.array([(clat[0] - true_pos[0]) * (m + alt), (clon[0] - true_pos[1]) * (n + alt) * math.cos(lat)])
-            true_err = float(np.hypot(*e))
-            nees = float(e @ np.linalg.solve(P[:2, :2], e))
+            e = np.stack([(clat - true_pos[0]) * (m + alt), (clon - true_pos[1]) * (n + alt) * math.cos(lat)], axis=-1)
+            true_err = [float(v) for v in np.hypot(e[:, 0], e[:, 1])]
+            nees = [float(v) for v in np.einsum("fi,fi->f", e, np.linalg.solve(P_rr, e[..., None])[..., 0])]
+        for i, tr in enumerate(tracks):
+            self._status(tr, t, float(sigma_cal[i]), nees[i], true_err[i])
+
+    def _status(self, tr: Track, t: float, sigma_cal_deg: float, nees: float | None, true_err: float | None) -> None:
+        f = tr.filt
+        P = f.P[0]
+        nis_sum, dof, _ = tr.window_nis
         gated, tested = (int(v[0]) for v in f.window.gated_count())
         too_large = dof >= 15 and nis_sum > kalman.gate_threshold(1.0 - DIVERGED_P, dof)
         too_often_gated = gated > 1 and gated_tail(gated, tested, self.s.filter.gate_probability) < DIVERGED_P
         diverged = not bool(f.is_positive_definite()[0]) or too_large or too_often_gated
         tr.status = FilterStatus(
-            t=t, filter=f.name, sigma_cal_deg=float(cal_sigma_deg(P[:2, :2], bearing, rng)),
+            t=t, filter=f.name, sigma_cal_deg=sigma_cal_deg,
             sigma_north_m=float(math.sqrt(max(P[0, 0], 0))), sigma_east_m=float(math.sqrt(max(P[1, 1], 0))),
             nis=float(nis_sum / dof) if dof else float("nan"), nees=nees, gated=int(f.stats.gated.sum()),
             updates=f.stats.updates, diverged=diverged,
@@ -1044,8 +1063,7 @@ class Pipeline:
         x = np.array(x, float)
         x[:, 0:2] += x[:, 2:4] * dt[:, None]
         clat, clon, _ = model.corrected_position(x, lat, lon, alt)
-        st = self.station
-        ned = geometry.ned_offset(st.lat, st.lon, st.alt, clat, clon, alt)
+        ned = self.station.ned_offset(clat, clon, alt)
         bearing = np.mod(np.arctan2(ned[:, 1], ned[:, 0]), 2 * np.pi)
         sigma = cal_sigma_deg(P_rr, bearing, np.hypot(ned[:, 0], ned[:, 1]))
         err = calibration.vor_error_deg(radial, bearing, self.s.station.declination_deg)
