@@ -6,8 +6,9 @@ shared by the filters with the same process model, every filter's laser shot lin
 vectorised call, each step's Phi and Qd rebuilt on the
 backward pass from stored kinematics, x and P kept only where an update changed them, our own
 RTS. Reference: one message at a time (so every VOR sample is handled on its own, the moment it
-can be placed), each filter discretising its own step alone and linearising its own shot, every record's x, P, Phi and Qd
-kept exactly as the forward pass composed them, and filterpy's ``rts_smoother``.
+can be placed), each filter discretising its own step alone and linearising its own shot, every
+record's x, P, Phi and Qd kept exactly as the forward pass composed them, and filterpy's
+``rts_smoother``.
 
 Decoding: the log replay's light messages (:mod:`vorcal_link.decode`) against pymavlink's own
 decode, message by message and as whole ``vorcal process`` reports, on the sortie and on a
@@ -107,7 +108,7 @@ class ReferencePipeline(Pipeline):
     def _discretise(self, A, dt):
         return [process_model(self.s, tr.filt.design, A, dt) for tr in self.tracks.values()]  # each its own
 
-    def _linearised(self, target, lat, lon, alt):
+    def _linearised(self, target, lat, lon, alt, frame):
         return [None] * len(self.tracks)  # each filter linearises its own shot, in its update
 
     def feed_many(self, msgs) -> list[dict]:

@@ -212,7 +212,7 @@ class ErrorStateFilter:
 
     def update(self, z: np.ndarray, lat, lon, alt, available: np.ndarray | None = None,
                target: int = 0, attitude=None, body_los=None,
-               about: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+               about: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """Fuse range, LOS azimuth and LOS elevation ``z`` (runs, 3) to ``target`` (0 = the VOR
         station, 1.. the scenario's ``[[targets]]``, one model for all) taken at INS-indicated
         position ``lat, lon, alt`` (runs,). ``available`` (runs, 3) marks components that were
@@ -231,8 +231,9 @@ class ErrorStateFilter:
         the prior.
 
         ``about`` is the target's (h, D) at this filter's current estimate (``linearise`` of
-        :meth:`full_state` at this ``lat, lon, alt``), when the caller has it: the pipeline
-        linearises all its filters in one vectorised call, which costs what one filter's does.
+        :meth:`full_state` at this ``lat, lon, alt``) and the shot's R (``covariance`` in this
+        frame), when the caller has them: the pipeline makes all its filters' in one vectorised
+        call, which costs what one filter's does.
         """
         self.flush()
         sight = self.sights[target]
@@ -259,11 +260,11 @@ class ErrorStateFilter:
             x_i = x_prior.copy()
             x_i[fixing, :2] = model.position_fix(z[fixing], lat[fixing], lon[fixing], alt[fixing], sight.target)
         accept = None
-        R_shot = sight.covariance(nav)
+        R_shot = sight.covariance(nav) if about is None else about[2]
         for it in range(self.iterations + 1):
             # D at the corrected position: the Jacobian of h about the current estimate
             if x_i is x_prior and about is not None:
-                z_hat, D_full = about  # the estimate is where the caller linearised (no fix moved it)
+                z_hat, D_full, _ = about  # the estimate is where the caller linearised (no fix moved it)
             else:
                 x_full = np.zeros((self.runs, self.space.n))
                 x_full[:, self.index] = x_i
@@ -315,7 +316,7 @@ class ErrorStateFilter:
         return np.full(self.runs, a) if a.ndim == 0 else np.broadcast_to(a, (self.runs,))  # full: cheaper for a scalar
 
     def _confirm(self, sight: TargetSight, z: np.ndarray, nav: Nav, avail: np.ndarray,
-                 about: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                 about: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:
         """Test the shot against an unconfirmed fix: y^T S^-1 y ~ chi2(k) over its k measured
         components, on the prior. Agreeing shots count towards :data:`CONFIRM_SHOTS`; a
         contradicted fix is dropped (its INS covariance re-opened, so this shot fixes anew)."""
@@ -323,10 +324,10 @@ class ErrorStateFilter:
         if about is None:
             x_full = np.zeros((self.runs, self.space.n))
             x_full[:, self.index] = self.x
-            about = sight.linearise(x_full, nav)
-        z_hat, D_full = about
+            about = (*sight.linearise(x_full, nav), sight.covariance(nav))
+        z_hat, D_full, R_shot = about
         y = sight.residual(z, z_hat)
-        D, R = measurement_model(self.s, self.design, D_full, sight.covariance(nav), self.rows)
+        D, R = measurement_model(self.s, self.design, D_full, R_shot, self.rows)
         S = D @ self.P @ np.swapaxes(D, -1, -2) + R
         # components not measured: unit variance and zero innovation, so they add nothing
         off = ~avail

@@ -729,7 +729,7 @@ class Pipeline:
             self.in_outage = False
             self._notice(t, "info", "laser measurements back after an outage")
         true_pos = self._truth_at(t)
-        linearised = self._linearised(target, lat, lon, alt)
+        linearised = self._linearised(target, lat, lon, alt, frame)
         for tr, about in zip(self.tracks.values(), linearised, strict=True):
             f = tr.filt
             reopened = int(f.fixes_rejected[0] + f.reacquired[0])
@@ -899,15 +899,20 @@ class Pipeline:
     def _has_target(self, target: int) -> bool:
         return 0 <= target <= len(self.s.targets)
 
-    def _linearised(self, target: int, lat: float, lon: float, alt: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    def _linearised(self, target: int, lat: float, lon: float, alt: float,
+                    frame: dict) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Every filter's (h, D) of the target's laser model at its own estimate, from one
         vectorised call (each filter's own would cost about as much: arrays of one run are all
-        call overhead). The filters all share the scenario's state space and target models."""
+        call overhead), and the shot's R in its ``frame``, which all share. The filters all
+        share the scenario's state space and target models."""
         filts = [tr.filt for tr in self.tracks.values()]
+        sight = filts[0].sights[target]
         X = np.concatenate([f.full_state() for f in filts])  # flushed: each filter's estimate now
         nav = measurements.Nav(*(np.full(len(filts), v, float) for v in (lat, lon, alt)))
-        h, D = filts[0].sights[target].linearise(X, nav)
-        return [(h[i:i + 1], D[i:i + 1]) for i in range(len(filts))]
+        h, D = sight.linearise(X, nav)
+        one = {k: tuple(np.full(1, a, float) for a in v) for k, v in frame.items()}  # as update() takes them
+        R = sight.covariance(measurements.Nav(np.full(1, lat), np.full(1, lon), np.full(1, alt), **one))
+        return [(h[i:i + 1], D[i:i + 1], R) for i in range(len(filts))]
 
     @staticmethod
     def _update_shot(f: ErrorStateFilter, z, lat, lon, alt, available, target: int, about=None, **frame):
