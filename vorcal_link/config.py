@@ -10,6 +10,7 @@ Validation is strict: an unknown key, a wrong type, a negative sigma or a zero r
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 import typing
@@ -366,7 +367,14 @@ def _coerce(key: str, value: Any, typ: Any) -> Any:
 
 
 def _section_types(section: Any) -> dict[str, Any]:
-    return typing.get_type_hints(type(section))
+    return _types_of(type(section))
+
+
+@functools.cache
+def _types_of(cls: type) -> dict[str, Any]:
+    """A dataclass's field types, its string annotations evaluated once per class (each call of
+    get_type_hints compiles them anew, and a Monte Carlo applies dozens of overrides)."""
+    return typing.get_type_hints(cls)
 
 
 def apply_overrides(scenario: Scenario, overrides: dict[str, Any]) -> Scenario:
@@ -396,7 +404,7 @@ def _set_filter_key(out: Scenario, dotted: str, value: Any) -> None:
     _, name, key = parts
     if not set(name) <= FILTER_NAME_CHARS:
         raise ConfigError(f"filters.{name}: a filter name uses only letters, digits, '_' and '-'")
-    types = typing.get_type_hints(FilterSpec)
+    types = _types_of(FilterSpec)
     if key not in types:
         raise ConfigError(f"unknown scenario key '{dotted}' (a filter has {', '.join(types)})")
     spec = out.filters.setdefault(name, FilterSpec())
