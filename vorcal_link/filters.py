@@ -248,7 +248,7 @@ def laser_nav(s: Scenario, traj: Trajectory, target_at: np.ndarray | None = None
     aimed = np.where(target_at < 0, 0, target_at)
     pitch = np.zeros_like(traj.roll)
     az, el = np.empty(len(traj)), np.empty(len(traj))
-    for i in np.unique(aimed):
+    for i in sorted(set(aimed.tolist())):  # not np.unique: its first call imports numpy.ma (about 15 ms)
         on = aimed == i
         az[on], el[on] = measurements.true_body_los(traj.lat[on], traj.lon[on], traj.alt[on], traj.roll[on],
                                                     pitch[on], traj.heading[on], model.targets(s)[i])
