@@ -906,6 +906,8 @@ class Pipeline:
         call overhead), and the shot's R in its ``frame``, which all share. The filters all
         share the scenario's state space and target models."""
         filts = [tr.filt for tr in self.tracks.values()]
+        if not filts:
+            return []
         sight = filts[0].sights[target]
         X = np.concatenate([f.full_state() for f in filts])  # flushed: each filter's estimate now
         nav = measurements.Nav(*(np.full(len(filts), v, float) for v in (lat, lon, alt)))
@@ -925,6 +927,8 @@ class Pipeline:
         (with a simulator's truth) NEES come from one vectorised call for all filters: on arrays
         of one run each filter's own would cost as much, all of it call overhead."""
         tracks = list(self.tracks.values())
+        if not tracks:
+            return
         clat, clon, _ = model.corrected_position(np.concatenate([tr.filt.full_state() for tr in tracks]), lat, lon, alt)
         P_rr = np.stack([tr.filt.P[0, :2, :2] for tr in tracks])
         bearing, rng = self.station.bearing_and_distance(clat, clon, alt)
