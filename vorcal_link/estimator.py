@@ -241,8 +241,11 @@ class ErrorStateFilter:
         if not self.design.uses_kind("laser"):
             return np.zeros((self.runs, 3), bool)
         lat, lon, alt = (self._per_run(a) for a in (lat, lon, alt))
-        nav = Nav(lat, lon, alt, attitude=None if attitude is None else tuple(self._per_run(a) for a in attitude),
-                  body_los=None if body_los is None else tuple(self._per_run(a) for a in body_los))
+        if about is None and attitude is not None and body_los is not None:  # R made here, in the shot's frame
+            nav = Nav(lat, lon, alt, attitude=tuple(self._per_run(a) for a in attitude),
+                      body_los=tuple(self._per_run(a) for a in body_los))
+        else:  # the caller's R (about) or none to map: the frame is not needed
+            nav = Nav(lat, lon, alt)
         avail = np.ones((self.runs, 3), bool) if available is None else np.asarray(available, bool)
         avail = avail.reshape(self.runs, 3)
         lost = (self.streak >= REACQUIRE_AFTER).any(axis=1)

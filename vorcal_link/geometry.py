@@ -53,7 +53,12 @@ def ned_offset(lat0, lon0, alt0, lat, lon, alt) -> np.ndarray:
 def bearing_and_distance(station_lat, station_lon, station_alt, lat, lon, alt):
     """True bearing (rad, 0..2pi, clockwise from north) and horizontal distance (m) of the
     aircraft as seen from the station, in the station's local level frame."""
-    v = ned_offset(station_lat, station_lon, station_alt, lat, lon, alt)
+    return bearing_of(ned_offset(station_lat, station_lon, station_alt, lat, lon, alt))
+
+
+def bearing_of(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """True bearing (rad, 0..2pi, clockwise from north) and horizontal length (m) of NED vectors
+    ``v`` (..., 3)."""
     return np.mod(np.arctan2(v[..., 1], v[..., 0]), 2 * np.pi), np.hypot(v[..., 0], v[..., 1])
 
 

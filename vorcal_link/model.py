@@ -300,8 +300,7 @@ class Station:
 
     def bearing_and_distance(self, lat, lon, alt) -> tuple[np.ndarray, np.ndarray]:
         """:func:`geometry.bearing_and_distance` of a point from this station, the same numbers."""
-        v = self.ned_offset(lat, lon, alt)
-        return np.mod(np.arctan2(v[..., 1], v[..., 0]), 2 * np.pi), np.hypot(v[..., 0], v[..., 1])
+        return geometry.bearing_of(self.ned_offset(lat, lon, alt))
 
 
 def targets(s: Scenario) -> list[Station]:

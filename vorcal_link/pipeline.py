@@ -1073,8 +1073,8 @@ class Pipeline:
         x[:, 0:2] += x[:, 2:4] * dt[:, None]
         clat, clon, _ = model.corrected_position(x, lat, lon, alt)
         ned = self.station.ned_offset(clat, clon, alt)
-        bearing = np.mod(np.arctan2(ned[:, 1], ned[:, 0]), 2 * np.pi)
-        sigma = cal_sigma_deg(P_rr, bearing, np.hypot(ned[:, 0], ned[:, 1]))
+        bearing, ground_range = geometry.bearing_of(ned)
+        sigma = cal_sigma_deg(P_rr, bearing, ground_range)
         err = calibration.vor_error_deg(radial, bearing, self.s.station.declination_deg)
         return bearing, err, sigma, ned
 
